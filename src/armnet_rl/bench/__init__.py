@@ -1,0 +1,1 @@
+"""Benchmarks that print figures; see ``__main__``."""

@@ -1,0 +1,27 @@
+"""Benchmarks: ``python -m armnet_rl.bench {env,model,train}`` prints one JSON object.
+
+Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+
+COMMANDS = ("env", "model", "train")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in COMMANDS:
+        got = argv[0] if argv else "nothing"
+        print(f"error: bench command must be one of {', '.join(COMMANDS)}, got {got!r}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
+    result = module.main(argv[1:])
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
