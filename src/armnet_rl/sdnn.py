@@ -1,0 +1,483 @@
+"""Sigma-delta layers in the style of Lava-DL slayer, in plain PyTorch, with explicit state.
+
+A sigma-delta network sends only *changes*. Each neuron is split the way slayer splits it:
+
+    synapse (linear) -> Sigma (running sum) -> activation -> Delta (send what changed)
+
+- ``Delta`` compares its input ``x[t]`` with what the receiver has reconstructed so far,
+  ``x_hat[t-1]``: ``d = x[t] - x_hat[t-1]``. Where ``|d| >= threshold`` it sends an event that
+  carries the graded value ``d`` (of either sign); elsewhere it sends nothing and the
+  difference waits (the residual). So ``|x[t] - x_hat[t]| < threshold`` always holds.
+- ``Sigma`` is the receiver: the running sum of everything that arrived.
+
+Because the synapse is linear, ``sigma(W * events) = W * x_hat``: with threshold 0 the network
+computes exactly what the plain network computes, at every step.
+
+Conventions (unlike slayer, time is the second axis, not the last):
+
+- Sequences are ``[B, T, ...]``: ``[B, T, C, H, W]`` for conv layers, ``[B, T, F]`` for dense.
+- State is explicit and has no time axis: ``[B, ...]``. Every stateful block takes its state as
+  a ``dict[str, Tensor]`` (or ``None`` for the zero state, which *is* the reset) and returns the
+  new one. Nothing is cached on the module, nothing depends on the batch size.
+- ``reset`` is an optional bool ``[B, T]``: where it is True the block starts from the zero
+  state *at* that step (before processing it), as TorchRL's ``is_init`` means.
+- The synapses run on all ``T`` steps in one call and sigma is a cumulative sum; only the
+  thresholded delta loops over ``T``, because each step depends on what the previous one sent.
+
+Gradients: straight-through for the input, as slayer does: the backward of ``Delta`` is that of
+the exact difference ``x[t] - x[t-1]``, so ``Sigma(Delta(x))`` has the identity as gradient and
+a sigma-delta layer back-propagates like its plain counterpart. A learnable threshold gets the
+surrogate ``scale_grad * exp(-(|d| - threshold) / tau_grad)`` in place of the Dirac delta of
+``d * H(|d| - threshold)``, for the units that fired.
+
+Counting (``ActivityCounter``) is opt-in: pass a counter and each synapse block records the
+events it received and the synaptic operations they cost; pass ``None`` and nothing is counted.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+State = dict[str, Tensor]
+
+__all__ = [
+    "ActivityCounter",
+    "Block",
+    "Conv",
+    "Delta",
+    "Dense",
+    "Flatten",
+    "Input",
+    "Output",
+    "Sigma",
+    "SigmaDelta",
+]
+
+
+def _check_sequence(x: Tensor, min_dim: int, what: str) -> None:
+    if x.ndim < min_dim:
+        raise ValueError(f"{what} expects a sequence [B, T, ...] of at least {min_dim} dims, got shape {tuple(x.shape)}")
+
+
+def _check_reset(reset: Tensor | None, x: Tensor) -> None:
+    if reset is not None and (reset.dtype != torch.bool or tuple(reset.shape) != tuple(x.shape[:2])):
+        raise ValueError(f"reset must be a bool tensor of shape {tuple(x.shape[:2])} ([B, T]), got {reset.dtype} {tuple(reset.shape)}")
+
+
+def _per_step(mask: Tensor, like: Tensor) -> Tensor:
+    """View a ``[B]`` mask so that it broadcasts over one step ``[B, ...]`` of ``like``."""
+    return mask.view(mask.shape[0], *([1] * (like.ndim - 1)))
+
+
+def _previous(x: Tensor, start: Tensor, reset: Tensor | None) -> Tensor:
+    """``x[t-1]`` for every step of ``x [B, T, ...]``: ``start`` at t=0 and 0 where ``reset``."""
+    prev = torch.cat([start.unsqueeze(1), x[:, :-1]], dim=1)
+    if reset is not None:
+        prev = prev.masked_fill(reset.view(*reset.shape, *([1] * (x.ndim - 2))), 0.0)
+    return prev
+
+
+class Delta(nn.Module):
+    """Delta encoder: sends ``d = x[t] - x_hat[t-1]`` where ``|d| >= threshold``.
+
+    Args:
+        threshold: in the units of the input (for ArmNet: activations; pixels in [0, 1]).
+            The paper uses 0.5. A fixed threshold is a plain float, not in the ``state_dict``.
+        learnable: make the threshold a scalar ``nn.Parameter`` (shared by all units, as slayer's
+            ``shared_param=True``) trained through the surrogate gradient.
+        scale_grad, tau_grad: shape of the threshold's surrogate gradient (paper: scale 1.5).
+            With a fixed threshold they change nothing.
+
+    State: ``{"ref": x_hat}`` ``[B, ...]``, the receiver's reconstruction (the sum of all events
+    sent since the reset). Zero is the reset.
+    """
+
+    state_names = ("ref",)
+
+    def __init__(self, threshold: float = 0.0, *, learnable: bool = False, scale_grad: float = 1.5, tau_grad: float = 1.0):
+        super().__init__()
+        if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
+            raise ValueError(f"threshold must be a finite number >= 0, got {threshold!r}")
+        if tau_grad <= 0:
+            raise ValueError(f"tau_grad must be > 0, got {tau_grad!r}")
+        self.learnable = bool(learnable)
+        self.scale_grad = float(scale_grad)
+        self.tau_grad = float(tau_grad)
+        if self.learnable:
+            self.threshold = nn.Parameter(torch.tensor(float(threshold)))
+        else:
+            self.threshold = float(threshold)
+
+    def extra_repr(self) -> str:
+        th = float(self.threshold) if self.learnable else self.threshold
+        return f"threshold={th:g}, learnable={self.learnable}"
+
+    def forward(self, x: Tensor, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None) -> tuple[Tensor, State]:
+        """Encode ``x [B, T, ...]`` into events ``[B, T, ...]`` (zero where nothing is sent).
+
+        Returns ``(events, {"ref": x_hat[T-1]})``.
+        """
+        _check_sequence(x, 3, "Delta")
+        _check_reset(reset, x)
+        ref = torch.zeros_like(x[:, 0]) if state is None else state["ref"].detach().to(x.dtype)
+        # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
+        exact = x - _previous(x, ref, reset)
+        if not self.learnable and self.threshold == 0.0:
+            # Nothing is held back: the events are the exact changes, no loop needed.
+            return exact, {"ref": x[:, -1].detach()}
+
+        th = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
+        th_value = th.detach() if self.learnable else th
+        x_in = x.detach()
+        events, deltas = [], []
+        for t in range(x.shape[1]):
+            if reset is not None:
+                ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
+            d = x_in[:, t] - ref
+            e = torch.where(d.abs() >= th_value, d, torch.zeros_like(d))
+            ref = ref + e
+            events.append(e)
+            deltas.append(d)
+        sent = torch.stack(events, dim=1)
+        out = sent + (exact - exact.detach())
+        if self.learnable:
+            d = torch.stack(deltas, dim=1)
+            fired = sent != 0
+            # d(d * H(|d| - th)) / d th = -d * dirac(|d| - th); the surrogate replaces the dirac.
+            surrogate = torch.where(fired, -d * self.scale_grad * torch.exp(-(d.abs() - th_value) / self.tau_grad), torch.zeros_like(d))
+            out = out + (th - th.detach()) * surrogate
+        return out, {"ref": ref}
+
+
+class Sigma(nn.Module):
+    """Sigma decoder: the running sum of what arrives, ``s[t] = acc + sum_{u<=t} z[u]``.
+
+    State: ``{"acc": s[T-1]}`` ``[B, ...]``. Zero is the reset; where ``reset[:, t]`` the sum
+    restarts at step t.
+    """
+
+    state_names = ("acc",)
+
+    def forward(self, z: Tensor, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None) -> tuple[Tensor, State]:
+        """Sum ``z [B, T, ...]`` over time; returns ``(s [B, T, ...], {"acc": s[:, -1]})``."""
+        _check_sequence(z, 3, "Sigma")
+        _check_reset(reset, z)
+        total = z.cumsum(dim=1)
+        if reset is None:
+            s = total if state is None else total + state["acc"].detach().unsqueeze(1)
+            return s, {"acc": s[:, -1]}
+        B, T = reset.shape
+        feature_dims = [1] * (z.ndim - 2)
+        steps = torch.arange(T, device=z.device).expand(B, T)
+        # For each step, the index of the latest reset at or before it (-1: none yet).
+        last_reset = torch.where(reset, steps, torch.full_like(steps, -1)).cummax(dim=1).values
+        before = torch.cat([torch.zeros_like(total[:, :1]), total[:, :-1]], dim=1)
+        index = last_reset.clamp(min=0).view(B, T, *feature_dims).expand_as(total)
+        s = total - before.gather(1, index)
+        if state is not None:
+            never_reset = (last_reset < 0).view(B, T, *feature_dims)
+            s = s + never_reset * state["acc"].detach().unsqueeze(1)
+        return s, {"acc": s[:, -1]}
+
+
+class SigmaDelta(nn.Module):
+    """Sigma-delta neuron: ``Sigma`` -> ``activation(sigma + bias)`` -> ``Delta``.
+
+    The bias is added after the sum, as slayer does, so it is not resent at every step.
+    State: ``{"sigma": ..., "ref": ...}`` (the sigma accumulator and the delta reconstruction).
+    """
+
+    state_names = ("sigma", "ref")
+
+    def __init__(self, activation: nn.Module, threshold: float = 0.0, **delta_kwargs):
+        super().__init__()
+        self.sigma = Sigma()
+        self.activation = activation
+        self.delta = Delta(threshold, **delta_kwargs)
+
+    def forward(self, z: Tensor, bias: Tensor | None, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None) -> tuple[Tensor, State]:
+        """``z [B, T, ...]``: synapse outputs of the incoming events. Returns ``(events, state)``."""
+        s, sigma_state = self.sigma(z, None if state is None else {"acc": state["sigma"]}, reset)
+        if bias is not None:
+            s = s + bias
+        events, delta_state = self.delta(self.activation(s), None if state is None else {"ref": state["ref"]}, reset)
+        return events, {"sigma": sigma_state["acc"], "ref": delta_state["ref"]}
+
+
+class ActivityCounter:
+    """Sums, per synapse layer, the events it received and what they cost.
+
+    For each layer and each step of a sequence:
+
+    - ``events``: inputs with ``|event| > 0`` (both signs); ``units``: inputs that could fire;
+      ``event_rate = events / units``.
+    - ``synops``: synaptic operations as Lava-DL's PilotNet tutorial counts them:
+      conv ``events * C_out * kernel_area / stride_area``, dense ``events * out_features``.
+    - ``synops_exact``: each event times its true fan-out (a border input of an unpadded conv
+      reaches fewer outputs than ``kernel_area / stride_area``). With every input active it
+      equals ``macs``, so ``synops_exact / macs`` is the honest fraction of the ANN's work.
+    - ``macs``: the plain network's multiply-accumulates for the same layer and frame.
+
+    Steps are split into ``first`` (the step starts from a zero state: the first frame of a
+    sequence, or a reset) and ``later``. ``add_decisions(n)`` counts decisions, so that
+    ``summary()`` can report the cost per decision (a fixed-mode decision runs 5 frames, a
+    variable-mode one a single frame). Sums are kept as tensors; nothing is synchronised until
+    ``summary()``.
+    """
+
+    FIELDS = ("events", "units", "synops", "synops_exact", "macs")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything counted so far."""
+        self._sums: dict[str, dict[str, dict[str, Tensor | float]]] = {"first": {}, "later": {}}
+        self._frames = {"first": 0, "later": 0}
+        self.decisions = 0
+
+    def add_frames(self, first: Tensor) -> None:
+        """Count the steps of one call: ``first`` is bool ``[B, T]``."""
+        n_first = int(first.sum())
+        self._frames["first"] += n_first
+        self._frames["later"] += first.numel() - n_first
+
+    def add_decisions(self, n: int) -> None:
+        """Count ``n`` decisions (one Q-value vector each)."""
+        self.decisions += int(n)
+
+    def add(self, layer: str, first: Tensor, **per_step: Tensor | float) -> None:
+        """Add per-step counts (each ``[B, T]`` or a per-step constant) of ``layer``."""
+        for group, mask in (("first", first), ("later", ~first)):
+            sums = self._sums[group].setdefault(layer, {})
+            for key, value in per_step.items():
+                total = (value * mask).sum() if isinstance(value, Tensor) else value * int(mask.sum())
+                sums[key] = sums.get(key, 0.0) + total
+
+    @staticmethod
+    def _finish(sums: Mapping[str, Tensor | float], divisor: int) -> dict[str, float]:
+        out = {key: float(sums.get(key, 0.0)) / max(divisor, 1) for key in ActivityCounter.FIELDS}
+        out["event_rate"] = out["events"] / out["units"] if out["units"] else 0.0
+        return out
+
+    def _table(self, groups: tuple[str, ...], divisor: int) -> dict[str, dict[str, float]]:
+        layers = list(dict.fromkeys(name for g in groups for name in self._sums[g]))
+        table = {}
+        for name in layers:
+            merged: dict[str, Tensor | float] = {}
+            for g in groups:
+                for key, value in self._sums[g].get(name, {}).items():
+                    merged[key] = merged.get(key, 0.0) + value
+            table[name] = self._finish(merged, divisor)
+        total = {key: sum(row[key] for row in table.values()) for key in self.FIELDS}
+        total["event_rate"] = total["events"] / total["units"] if total["units"] else 0.0
+        table["total"] = total
+        return table
+
+    def summary(self) -> dict:
+        """Means as plain floats: per first frame, per later frame, and per decision.
+
+        Returns ``{"frames": {"first": n, "later": n}, "decisions": n,
+        "per_frame": {"first": {layer: row, ..., "total": row}, "later": {...}},
+        "per_decision": {layer: row, ..., "total": row}}`` where each row has
+        ``events, units, event_rate, synops, synops_exact, macs``. ``macs`` per decision is what
+        the plain network would spend on the same frames; one ANN decision costs one frame's
+        ``macs``.
+        """
+        return {
+            "frames": dict(self._frames),
+            "decisions": self.decisions,
+            "per_frame": {g: self._table((g,), self._frames[g]) for g in ("first", "later")},
+            "per_decision": self._table(("first", "later"), self.decisions),
+        }
+
+
+class Block(nn.Module):
+    """A layer of the network, runnable two ways with the same parameters.
+
+    - ``plain(x)``: the ANN, on a batch of frames ``[N, ...]``.
+    - ``forward(x, state, reset)``: sigma-delta, on a sequence ``[B, T, ...]`` of incoming
+      events; returns ``(outgoing events, new state)``.
+
+    ``state_names`` lists the block's state tensors; ``state_shape(in_shape)`` their shapes.
+    Synapse blocks also implement ``count(x, first, counter, name)``.
+    """
+
+    state_names: tuple[str, ...] = ()
+
+    def plain(self, x: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    def out_shape(self, in_shape: tuple[int, ...]) -> tuple[int, ...]:
+        """Shape of one frame's output (no batch/time dims) for one frame's input shape."""
+        return in_shape
+
+    def count(self, x: Tensor, first: Tensor, counter: ActivityCounter, name: str) -> None:
+        """Record the events ``x [B, T, ...]`` that this block receives (none for non-synapse blocks)."""
+
+
+class Input(Block):
+    """Input layer: a delta encoder only (the frames enter the network as changes)."""
+
+    state_names = ("ref",)
+
+    def __init__(self, threshold: float = 0.0, **delta_kwargs):
+        super().__init__()
+        self.delta = Delta(threshold, **delta_kwargs)
+
+    def plain(self, x: Tensor) -> Tensor:
+        return x
+
+    def forward(self, x, state=None, reset=None):
+        return self.delta(x, state, reset)
+
+
+class Flatten(Block):
+    """Flattens one frame's features: ``[B, T, C, H, W] -> [B, T, C*H*W]``. Stateless."""
+
+    def plain(self, x: Tensor) -> Tensor:
+        return x.flatten(1)
+
+    def out_shape(self, in_shape):
+        return (math.prod(in_shape),)
+
+    def forward(self, x, state=None, reset=None):
+        return x.flatten(2), {}
+
+
+class _Synapse(Block):
+    """Shared part of the blocks that own a synapse (``self.synapse``: ``nn.Conv2d``/``nn.Linear``)."""
+
+    synapse: nn.Module
+
+    def _fan_out(self, in_shape: tuple[int, ...]) -> Tensor:
+        """Outputs reached by one event at each input position, ``[*spatial]``, times out channels."""
+        raise NotImplementedError
+
+    def _mean_fan_out(self) -> float:
+        raise NotImplementedError
+
+    def _macs(self, in_shape: tuple[int, ...]) -> int:
+        return int(self._fan_out(in_shape).sum()) * (in_shape[0] if len(in_shape) == 3 else 1)
+
+    def count(self, x: Tensor, first: Tensor, counter: ActivityCounter, name: str) -> None:
+        active = x.detach() != 0
+        in_shape = tuple(x.shape[2:])
+        fan_out = self._fan_out(in_shape).to(x.device)
+        events = active.flatten(2).sum(-1)
+        if active.ndim == 5:  # conv: the fan-out depends on the position, not the channel
+            exact = (active.sum(2) * fan_out).flatten(2).sum(-1)
+        else:
+            exact = events * fan_out.reshape(())
+        counter.add(
+            name,
+            first,
+            events=events,
+            units=float(math.prod(in_shape)),
+            synops=events * self._mean_fan_out(),
+            synops_exact=exact,
+            macs=float(self._macs(in_shape)),
+        )
+
+
+class Conv(_Synapse):
+    """Conv synapse + sigma-delta neuron. ``[B, T, C_in, H, W] -> [B, T, C_out, H', W']``.
+
+    No padding (as ArmNet). Parameters: ``synapse.weight``, ``synapse.bias`` (an ``nn.Conv2d``),
+    plus ``neuron.delta.threshold`` when the threshold is learnable.
+    """
+
+    state_names = SigmaDelta.state_names
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1, *, activation: nn.Module, threshold: float = 0.0, **delta_kwargs):
+        super().__init__()
+        self.synapse = nn.Conv2d(in_channels, out_channels, kernel_size, stride=stride)
+        self.neuron = SigmaDelta(activation, threshold, **delta_kwargs)
+
+    def plain(self, x: Tensor) -> Tensor:
+        return self.neuron.activation(self.synapse(x))
+
+    def out_shape(self, in_shape):
+        c, h, w = in_shape
+        k, s = self.synapse.kernel_size[0], self.synapse.stride[0]
+        return (self.synapse.out_channels, (h - k) // s + 1, (w - k) // s + 1)
+
+    def forward(self, x, state=None, reset=None):
+        _check_sequence(x, 5, "Conv")
+        # Linear synapse: one conv over all B*T event frames, no bias (it joins after sigma).
+        z = F.conv2d(x.flatten(0, 1), self.synapse.weight, None, self.synapse.stride).unflatten(0, x.shape[:2])
+        return self.neuron(z, self.synapse.bias.view(-1, 1, 1), state, reset)
+
+    def _fan_out(self, in_shape):
+        _, h, w = in_shape
+        _, ho, wo = self.out_shape(in_shape)
+        k, s = self.synapse.kernel_size[0], self.synapse.stride[0]
+        # Transposed conv of ones: how many output positions each input position feeds.
+        hits = F.conv_transpose2d(torch.ones(1, 1, ho, wo), torch.ones(1, 1, k, k), stride=s)[0, 0]
+        hits = F.pad(hits, (0, w - hits.shape[1], 0, h - hits.shape[0]))
+        return hits * self.synapse.out_channels
+
+    def _mean_fan_out(self):
+        k, s = self.synapse.kernel_size[0], self.synapse.stride[0]
+        return self.synapse.out_channels * k * k / (s * s)
+
+
+class _Linear(_Synapse):
+    """Geometry shared by the dense blocks: every event reaches all ``out_features``."""
+
+    def out_shape(self, in_shape):
+        return (self.synapse.out_features,)
+
+    def _fan_out(self, in_shape):
+        return torch.tensor(float(self.synapse.out_features))
+
+    def _mean_fan_out(self):
+        return float(self.synapse.out_features)
+
+    def _macs(self, in_shape):
+        return self.synapse.in_features * self.synapse.out_features
+
+
+class Dense(_Linear):
+    """Dense synapse + sigma-delta neuron. ``[B, T, F_in] -> [B, T, F_out]``."""
+
+    state_names = SigmaDelta.state_names
+
+    def __init__(self, in_features: int, out_features: int, *, activation: nn.Module, threshold: float = 0.0, **delta_kwargs):
+        super().__init__()
+        self.synapse = nn.Linear(in_features, out_features)
+        self.neuron = SigmaDelta(activation, threshold, **delta_kwargs)
+
+    def plain(self, x: Tensor) -> Tensor:
+        return self.neuron.activation(self.synapse(x))
+
+    def forward(self, x, state=None, reset=None):
+        _check_sequence(x, 3, "Dense")
+        return self.neuron(F.linear(x, self.synapse.weight), self.synapse.bias, state, reset)
+
+
+class Output(_Linear):
+    """Dense synapse + sigma only: the output is the reconstructed value, not events.
+
+    ``[B, T, F_in] -> [B, T, F_out]``; at threshold 0 it equals ``synapse(x)`` at every step.
+    State: ``{"sigma": ...}``.
+    """
+
+    state_names = ("sigma",)
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.synapse = nn.Linear(in_features, out_features)
+        self.sigma = Sigma()
+
+    def plain(self, x: Tensor) -> Tensor:
+        return self.synapse(x)
+
+    def forward(self, x, state=None, reset=None):
+        _check_sequence(x, 3, "Output")
+        s, acc = self.sigma(F.linear(x, self.synapse.weight), None if state is None else {"acc": state["sigma"]}, reset)
+        return s + self.synapse.bias, {"sigma": acc["acc"]}
