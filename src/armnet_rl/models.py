@@ -1,0 +1,191 @@
+"""ArmNet: the paper's Q-network, as a plain ANN or as a sigma-delta network, from one definition.
+
+Layers (3x3 kernels, no padding; 40 x 40 input): conv 24 stride 2 (-> 19 x 19), conv 36
+stride 2 (-> 9 x 9), conv 36 stride 1 (-> 7 x 7), flatten 1764, dense 100, dense 4 (Q-values).
+ReLU after the convs, TanH after dense 100. 197,088 parameters, 1,612,120 MACs per RGB frame.
+
+``ArmNet(kind="ann")`` and ``ArmNet(kind="sigma_delta", threshold=0.5)`` build the same modules
+(``layers.conv1.synapse.weight``, ...), so a ``state_dict`` loads from one kind into the other.
+Only a *learnable* threshold adds parameters (``layers.<name>.[neuron.]delta.threshold``); load
+an ANN's ``state_dict`` into such a network with ``strict=False``.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+from .sdnn import ActivityCounter, Conv, Dense, Flatten, Input, Output, State
+
+KINDS = ("ann", "sigma_delta")
+
+
+class ArmNet(nn.Module):
+    """The paper's ArmNet, as an ANN (``kind="ann"``) or a sigma-delta network (``"sigma_delta"``).
+
+    Args:
+        kind: ``"ann"`` or ``"sigma_delta"``.
+        in_channels: 3 (RGB) or 1 (grey).
+        image_size: frame height = width in pixels (40 in the paper).
+        n_actions: number of Q-values (4).
+        threshold: sigma-delta threshold of every delta encoder (paper: 0.5), in the units of
+            what it encodes (activations; the input layer sees pixels in [0, 1]).
+        input_threshold: threshold of the input layer if it should differ; ``None``: ``threshold``.
+        learnable_threshold: train one scalar threshold per delta encoder (sigma-delta only).
+        scale_grad, tau_grad: the learnable threshold's surrogate gradient (paper: scale 1.5).
+
+    ``forward(frames, state=None, reset=None, *, counter=None) -> (q, new_state)``:
+
+    - ``frames``: ``[B, T, C, H, W]``, uint8 in [0, 255] (divided by 255 here) or float in [0, 1].
+    - ``q``: ``[B, T, n_actions]``, the Q-values after every step. The ANN processes each frame on
+      its own; the sigma-delta network runs the steps in order, from ``state``.
+    - ``state``: ``None`` (the zero state) or a dict with the tensors named in
+      ``state_names``, each ``[B, *state_shapes()[name]]``. The ANN has no state (``{}``).
+    - ``reset``: optional bool ``[B, T]``; the network starts from the zero state at those steps.
+    - ``counter``: an ``ActivityCounter`` to record events and synaptic operations into.
+    """
+
+    def __init__(
+        self,
+        kind: str = "ann",
+        *,
+        in_channels: int = 3,
+        image_size: int = 40,
+        n_actions: int = 4,
+        threshold: float = 0.5,
+        input_threshold: float | None = None,
+        learnable_threshold: bool = False,
+        scale_grad: float = 1.5,
+        tau_grad: float = 1.0,
+    ):
+        super().__init__()
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        if kind == "ann" and learnable_threshold:
+            raise ValueError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
+        if in_channels < 1:
+            raise ValueError(f"in_channels must be >= 1, got {in_channels!r}")
+        if image_size < 15:  # the smallest frame that leaves the last conv a 1 x 1 output
+            raise ValueError(f"image_size must be >= 15 for ArmNet's three unpadded convs, got {image_size!r}")
+        self.kind = kind
+        self.in_channels = in_channels
+        self.image_size = image_size
+        self.n_actions = n_actions
+        self.threshold = float(threshold)
+        delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
+        th_in = self.threshold if input_threshold is None else float(input_threshold)
+
+        layers: dict[str, nn.Module] = {
+            "input": Input(th_in, **delta),
+            "conv1": Conv(in_channels, 24, 3, 2, activation=nn.ReLU(), threshold=threshold, **delta),
+            "conv2": Conv(24, 36, 3, 2, activation=nn.ReLU(), threshold=threshold, **delta),
+            "conv3": Conv(36, 36, 3, 1, activation=nn.ReLU(), threshold=threshold, **delta),
+            "flatten": Flatten(),
+        }
+        shape = (in_channels, image_size, image_size)
+        shapes = {}  # per layer: the shape of one frame's output
+        for name, layer in layers.items():
+            shape = layer.out_shape(shape)
+            shapes[name] = shape
+        layers["dense1"] = Dense(shape[0], 100, activation=nn.Tanh(), threshold=threshold, **delta)
+        shapes["dense1"] = (100,)
+        layers["output"] = Output(100, n_actions)
+        shapes["output"] = (n_actions,)
+        self.layers = nn.ModuleDict(layers)
+        self._out_shapes = shapes
+
+    # ----- state ---------------------------------------------------------------------------
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the state tensors, ``"<layer>_<part>"``: e.g. ``conv1_sigma``, ``conv1_ref``.
+
+        ``ref`` is a delta encoder's reconstruction (what the next layer has received in sum),
+        ``sigma`` a layer's running sum of its weighted inputs. Empty for the ANN.
+        """
+        if self.kind == "ann":
+            return ()
+        return tuple(f"{name}_{part}" for name, layer in self.layers.items() for part in layer.state_names)
+
+    def state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Shape of each state tensor for one sample (no batch dim)."""
+        shapes = {}
+        in_shape = (self.in_channels, self.image_size, self.image_size)
+        for name, layer in self.layers.items():
+            out = layer.out_shape(in_shape)
+            for part in layer.state_names:
+                # The input layer's reconstruction has the frame's shape; every other state
+                # has the shape of its layer's output.
+                shapes[f"{name}_{part}"] = in_shape if name == "input" else out
+            in_shape = out
+        return {k: v for k, v in shapes.items() if k in self.state_names}
+
+    def zero_state(self, batch_size: int, device=None, dtype=torch.float32) -> State:
+        """The reset state for ``batch_size`` samples (``forward`` also accepts ``None``)."""
+        return {k: torch.zeros(batch_size, *s, device=device, dtype=dtype) for k, s in self.state_shapes().items()}
+
+    def macs_per_frame(self) -> int:
+        """Multiply-accumulates of one ANN pass over one frame (1,612,120 for RGB 40 x 40)."""
+        total, shape = 0, (self.in_channels, self.image_size, self.image_size)
+        for layer in self.layers.values():
+            if hasattr(layer, "synapse"):
+                total += layer._macs(shape)
+            shape = layer.out_shape(shape)
+        return total
+
+    # ----- forward -------------------------------------------------------------------------
+    def _frames(self, frames: Tensor) -> Tensor:
+        expected = (self.in_channels, self.image_size, self.image_size)
+        if frames.ndim != 5 or tuple(frames.shape[2:]) != expected:
+            raise ValueError(f"frames must be [B, T, {expected[0]}, {expected[1]}, {expected[2]}], got shape {tuple(frames.shape)}")
+        if frames.dtype == torch.uint8:
+            return frames.float() / 255.0
+        if not frames.is_floating_point():
+            raise ValueError(f"frames must be uint8 or floating point, got {frames.dtype}")
+        return frames
+
+    def forward(
+        self,
+        frames: Tensor,
+        state: Mapping[str, Tensor] | None = None,
+        reset: Tensor | None = None,
+        *,
+        counter: ActivityCounter | None = None,
+    ) -> tuple[Tensor, State]:
+        x = self._frames(frames)
+        B, T = x.shape[:2]
+        if reset is not None and (reset.dtype != torch.bool or tuple(reset.shape) != (B, T)):
+            raise ValueError(f"reset must be a bool tensor of shape {(B, T)} ([B, T]), got {reset.dtype} {tuple(reset.shape)}")
+        if self.kind == "ann":
+            return self._plain(x, counter), {}
+        if state is not None:
+            missing = [k for k in self.state_names if k not in state]
+            if missing:
+                raise ValueError(f"state lacks {missing}; expected the keys {list(self.state_names)}")
+
+        if counter is not None:
+            first = torch.zeros(B, T, dtype=torch.bool, device=x.device) if reset is None else reset.clone()
+            if state is None:
+                first[:, 0] = True
+            counter.add_frames(first)
+        new_state: State = {}
+        for name, layer in self.layers.items():
+            if counter is not None:
+                layer.count(x, first, counter, name)
+            layer_state = None if state is None or not layer.state_names else {p: state[f"{name}_{p}"] for p in layer.state_names}
+            x, out_state = layer(x, layer_state, reset)
+            new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
+        return x, new_state
+
+    def _plain(self, x: Tensor, counter: ActivityCounter | None) -> Tensor:
+        B, T = x.shape[:2]
+        h = x.flatten(0, 1)
+        if counter is not None:
+            # Every ANN frame is computed from scratch, like a first frame.
+            first = torch.ones(B, T, dtype=torch.bool, device=x.device)
+            counter.add_frames(first)
+        for name, layer in self.layers.items():
+            if counter is not None:
+                layer.count(h.unflatten(0, (B, T)), first, counter, name)
+            h = layer.plain(h)
+        return h.unflatten(0, (B, T))
