@@ -1,0 +1,443 @@
+"""The panel-centring task as Gymnasium environments and as the TorchRL env used for training.
+
+The arm's camera looks at a :class:`~armnet_rl.scene.PanelScene`; each action moves the view
+centre ``p`` by one step up, down, left or right; the episode ends when ``p`` is within the
+success radius of the target, when ``p`` leaves the panel, or at the step limit.
+
+* :class:`PanelCenteringEnv`: one env (``gymnasium.make("armnet_rl/PanelCentering-v0")``).
+* :class:`PanelCenteringVectorEnv`: N envs stepped in one numpy call.
+* :func:`make_env`: the TorchRL env for training, a ``GymWrapper`` over the vector env.
+
+Both Gymnasium envs run the same vectorised :class:`PanelTask` (the single env is a task of
+one), so N single envs and one vector env of N give the same numbers bit for bit.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from .camera import Camera
+from .scene import PanelScene, builtin_panel
+
+__all__ = [
+    "ACTIONS",
+    "SCENARIOS",
+    "Scenario",
+    "PanelTask",
+    "PanelCenteringEnv",
+    "PanelCenteringVectorEnv",
+    "make_env",
+    "scenario_from",
+]
+
+#: Action index -> name; moves are in image coordinates (y grows downwards).
+ACTIONS = ("up", "down", "left", "right")
+_MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One camera set-up of the paper and the episode rules that go with it.
+
+    Attributes:
+        name: label.
+        view_cm: side of the square camera view on the panel (cm).
+        distance_cm: camera-to-panel distance the view corresponds to (cm; informative).
+        step_cm: how far one action moves the view centre (cm). The defaults are a tenth of
+            the view, i.e. 4 px of the 40 px observation, so one move shifts the picture by a
+            whole number of pixels. Moves put ``p`` on a lattice of spacing ``step_cm``
+            through the start, so the best final error of a start is its lattice's distance
+            to the target: 0.383 x step on average (1.53 cm for 4 cm), which is the paper's
+            far-view 1.6 cm.
+        success_radius_cm: the episode succeeds when the distance to the target is below this.
+            The defaults (3 cm far, 1.5 cm close) are just above ``step / sqrt(2)``, the
+            largest distance from a target to the nearest point of any lattice, so every
+            start can succeed.
+        max_steps: step limit (truncation).
+        grid_spacing_cm: spacing of the evaluation grid of starts (cm), or None to use
+            ``grid_shape``. Far: 1 cm gives the paper's 68 x 54 = 3672 starts.
+        grid_shape: ``(nx, ny)`` of the evaluation grid when no spacing is given. Close:
+            (78, 64) = the paper's 4992 starts (the paper gives only the count; 78 x 64 is the
+            near-square grid with it, about 0.87 x 0.84 cm on the built-in panel).
+        final_reward_scale: weight of the final reward, ``-scale * final distance / step``.
+    """
+
+    name: str
+    view_cm: float
+    distance_cm: float
+    step_cm: float
+    success_radius_cm: float
+    max_steps: int
+    grid_spacing_cm: float | None = 1.0
+    grid_shape: tuple[int, int] | None = None
+    final_reward_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                if name == "final_reward_scale" and v == 0:
+                    continue
+                raise ValueError(f"scenario {self.name!r}: {name} must be a number > 0, got {v!r}")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise ValueError(f"scenario {self.name!r}: max_steps must be an integer >= 1, got {self.max_steps!r}")
+        if self.grid_spacing_cm is None and self.grid_shape is None:
+            raise ValueError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
+        if self.grid_spacing_cm is not None and not self.grid_spacing_cm > 0:
+            raise ValueError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
+        if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
+            raise ValueError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "far": Scenario("far", view_cm=40.0, distance_cm=50.0, step_cm=4.0, success_radius_cm=3.0, max_steps=50),
+    "close": Scenario(
+        "close", view_cm=20.0, distance_cm=25.0, step_cm=2.0, success_radius_cm=1.5, max_steps=100,
+        grid_spacing_cm=None, grid_shape=(78, 64),
+    ),
+}
+
+
+def scenario_from(scenario: str | Scenario = "far", **overrides) -> Scenario:
+    """A :class:`Scenario` by name, with fields replaced by ``overrides`` (None is ignored)."""
+    if isinstance(scenario, str):
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}: expected one of {sorted(SCENARIOS)}")
+        scenario = SCENARIOS[scenario]
+    names = {f.name for f in fields(Scenario)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ValueError(f"unknown scenario fields {unknown}: expected some of {sorted(names)}")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if "grid_shape" in overrides and "grid_spacing_cm" not in overrides:
+        overrides["grid_spacing_cm"] = None
+    return replace(scenario, **overrides) if overrides else scenario
+
+
+def grid_starts(scene: PanelScene, scenario: Scenario) -> np.ndarray:
+    """The evaluation starts ``[N, 2]`` (x, y) in px: a regular grid centred on the panel, row by row."""
+    w, h = scene.size_px
+    if scenario.grid_spacing_cm is not None:
+        d = scene.cm_to_px(scenario.grid_spacing_cm)
+        nx, ny = int(math.floor(w / d)) + 1, int(math.floor(h / d)) + 1
+        xs = (w - 1 - (nx - 1) * d) / 2 + d * np.arange(nx)
+        ys = (h - 1 - (ny - 1) * d) / 2 + d * np.arange(ny)
+    else:
+        nx, ny = scenario.grid_shape
+        xs = (np.arange(nx) + 0.5) * w / nx - 0.5
+        ys = (np.arange(ny) + 0.5) * h / ny - 0.5
+    gx, gy = np.meshgrid(np.rint(xs), np.rint(ys))
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+class PanelTask:
+    """The dynamics of N centring episodes at once, in numpy. No Gymnasium, no rendering loop.
+
+    Positions are px of the unpadded scene, float64. All methods work on whole arrays.
+
+    Rewards (as the paper): +1 for a move that brings ``p`` closer to the target, -1
+    otherwise; at the end of an episode (any end) a final reward
+    ``-final_reward_scale * d_final / step`` is added (``d_final`` the final distance, so
+    the final reward is the distance in steps, negated).
+    """
+
+    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start: str = "random"):
+        if start not in ("random", "grid"):
+            raise ValueError(f"start must be 'random' or 'grid', got {start!r}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.scene, self.scenario, self.camera, self.start = scene, scenario, camera, start
+        self.num_envs = num_envs
+        self.step_px = scene.cm_to_px(scenario.step_cm)
+        self.radius_px = scene.cm_to_px(scenario.success_radius_cm)
+        self.target = np.asarray(scene.target_px, dtype=np.float64)
+        self.grid_starts = grid_starts(scene, scenario)
+        self.grid_cursor = 0
+        self.positions = np.zeros((num_envs, 2))
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+
+    # ---------------------------------------------------------------- queries
+    def distance_px(self, positions: np.ndarray | None = None) -> np.ndarray:
+        p = self.positions if positions is None else positions
+        return np.hypot(p[:, 0] - self.target[0], p[:, 1] - self.target[1])
+
+    def on_panel(self, positions: np.ndarray) -> np.ndarray:
+        w, h = self.scene.size_px
+        return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
+
+    def observe(self) -> np.ndarray:
+        return self.camera.observe(self.positions)
+
+    def info(self) -> dict[str, np.ndarray]:
+        d = self.distance_px()
+        return {
+            "distance_cm": d / self.scene.px_per_cm,
+            "position_px": self.positions.copy(),
+            "success": d < self.radius_px,
+            "steps": self.steps.copy(),
+        }
+
+    # ---------------------------------------------------------------- transitions
+    def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """``count`` starts: the next grid points in order, or uniform over the panel (away from success)."""
+        if self.start == "grid":
+            idx = (self.grid_cursor + np.arange(count)) % len(self.grid_starts)
+            self.grid_cursor = int((self.grid_cursor + count) % len(self.grid_starts))
+            return self.grid_starts[idx].copy()
+        w, h = self.scene.size_px
+        out = np.empty((count, 2))
+        todo = np.arange(count)
+        while len(todo):
+            # Integer px, as grid starts are; resample starts already inside the success radius.
+            out[todo] = np.floor(rng.uniform((0, 0), (w, h), size=(len(todo), 2)))
+            todo = todo[self.distance_px(out[todo]) < self.radius_px]
+        return out
+
+    def reset(self, mask: np.ndarray, starts: np.ndarray) -> None:
+        self.positions[mask] = starts
+        self.steps[mask] = 0
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Move every env by its action; returns ``(reward, terminated, truncated)``, each ``[N]``."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
+            raise ValueError(f"actions must be {self.num_envs} integers in [0, 4), got {actions!r}")
+        if (actions < 0).any() or (actions > 3).any():
+            raise ValueError(f"actions must be integers in [0, 4), got {actions!r}")
+        before = self.distance_px()
+        self.positions = self.positions + _MOVES[actions] * self.step_px
+        self.steps += 1
+        after = self.distance_px()
+        reward = np.where(after < before, 1.0, -1.0)
+        success = after < self.radius_px
+        terminated = success | ~self.on_panel(self.positions)
+        truncated = ~terminated & (self.steps >= self.scenario.max_steps)
+        ended = terminated | truncated
+        reward[ended] -= self.scenario.final_reward_scale * after[ended] / self.step_px
+        return reward, terminated, truncated
+
+
+def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides) -> PanelTask:
+    scenario = scenario_from(scenario, **scenario_overrides)
+    if scene is None:
+        scene = builtin_panel()
+    elif not isinstance(scene, PanelScene):
+        raise ValueError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
+    camera = Camera(scene, scenario.view_cm, out_size=obs_size, grey=grey)
+    return PanelTask(scene, scenario, num_envs, camera, start=start)
+
+
+class PanelCenteringEnv(gym.Env):
+    """Centre the target in the camera view by moving the arm; one episode at a time.
+
+    Args:
+        scenario: ``"far"`` (40 cm view, about 50 cm from the panel) or ``"close"`` (20 cm,
+            about 25 cm), or a :class:`Scenario`.
+        scene: the panel; default the built-in one.
+        start: ``"random"`` (uniform over the panel) or ``"grid"`` (the evaluation grid,
+            start after start, in order; see ``grid_starts``).
+        obs_size: side of the observation in px.
+        grey: one grey channel instead of RGB.
+        **scenario_overrides: fields of :class:`Scenario` to change, e.g. ``step_cm=2.0``.
+
+    Observation: ``uint8 [C, obs_size, obs_size]``. Actions: 0 up, 1 down, 2 left, 3 right.
+    ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``.
+    ``reset(options={"start_px": (x, y)})`` starts from a given position.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, scenario: str | Scenario = "far", scene: PanelScene | None = None, start: str = "random",
+                 obs_size: int = 40, grey: bool = False, render_mode: str | None = None, **scenario_overrides):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides)
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
+        self.action_space = spaces.Discrete(4)
+
+    @property
+    def grid_starts(self) -> np.ndarray:
+        """The evaluation starts ``[N, 2]`` (x, y) px of this scenario."""
+        return self.task.grid_starts
+
+    @property
+    def scene(self) -> PanelScene:
+        return self.task.scene
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.task.scenario
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "start_px" in options:
+            start = np.asarray(options["start_px"], dtype=np.float64).reshape(1, 2)
+        else:
+            start = self.task.draw_starts(1, self.np_random)
+        self.task.reset(np.ones(1, bool), start)
+        return self.task.observe()[0], _unbatch(self.task.info())
+
+    def step(self, action):
+        reward, terminated, truncated = self.task.step(np.array([int(action)]))
+        return self.task.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), _unbatch(self.task.info())
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            obs = self.task.observe()[0]
+            return np.repeat(np.repeat(obs.transpose(1, 2, 0), 4, 0), 4, 1).repeat(3 // obs.shape[0], axis=2)
+        return None
+
+
+def _unbatch(info: dict[str, np.ndarray]) -> dict[str, Any]:
+    out = {}
+    for k, v in info.items():
+        v = v[0]
+        out[k] = v.item() if np.ndim(v) == 0 else v
+    return out
+
+
+class PanelCenteringVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` centring episodes stepped in one numpy call (no loop over envs).
+
+    Args: as :class:`PanelCenteringEnv`, plus ``num_envs`` and ``autoreset_mode``:
+    ``"disabled"`` (the caller resets finished envs with ``reset(options={"reset_mask": m})``,
+    what TorchRL's ``GymWrapper`` does) or ``"same_step"`` (finished envs restart within the
+    step; their last observation and info are in ``info["final_obs"]`` / ``info["final_info"]``).
+
+    ``reset(options={"start_px": array [N, 2]})`` (or ``[M, 2]`` with a ``reset_mask`` of M
+    true values) starts from given positions. Info values are arrays ``[N, ...]``.
+    """
+
+    def __init__(self, num_envs: int = 8, scenario: str | Scenario = "far", scene: PanelScene | None = None,
+                 start: str = "random", obs_size: int = 40, grey: bool = False,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, **scenario_overrides):
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}") from None
+        if self.autoreset_mode not in (AutoresetMode.DISABLED, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
+        self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides)
+        self.num_envs = num_envs
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
+        self.single_action_space = spaces.Discrete(4)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+
+    @property
+    def grid_starts(self) -> np.ndarray:
+        return self.task.grid_starts
+
+    @property
+    def scene(self) -> PanelScene:
+        return self.task.scene
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.task.scenario
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            # One generator for the batch: starts are drawn in one call, not env by env.
+            self._np_random, self._np_random_seed = gym.utils.seeding.np_random(
+                seed if isinstance(seed, int) else int(seed[0])
+            )
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        mask = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},), got shape {mask.shape}")
+        if "start_px" in options:
+            starts = np.asarray(options["start_px"], dtype=np.float64).reshape(-1, 2)
+            if len(starts) == self.num_envs and mask.sum() != self.num_envs:
+                starts = starts[mask]
+            if len(starts) != mask.sum():
+                raise ValueError(f"start_px must have {int(mask.sum())} rows (one per env reset), got {len(starts)}")
+        else:
+            starts = self.task.draw_starts(int(mask.sum()), self.np_random)
+        self.task.reset(mask, starts)
+        return self.task.observe(), self.task.info()
+
+    def step(self, actions):
+        reward, terminated, truncated = self.task.step(np.asarray(actions).astype(np.int64).reshape(self.num_envs))
+        obs, info = self.task.observe(), self.task.info()
+        ended = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            final_obs = np.empty(self.num_envs, dtype=object)
+            final_info = {k: v.copy() for k, v in info.items()}
+            for i in np.flatnonzero(ended):
+                final_obs[i] = obs[i]
+            self.task.reset(ended, self.task.draw_starts(int(ended.sum()), self.np_random))
+            obs, info = self.task.observe(), self.task.info()
+            info.update(final_obs=final_obs, _final_obs=ended, final_info=final_info, _final_info=ended)
+        return obs, reward, terminated, truncated, info
+
+
+# ---------------------------------------------------------------------- TorchRL
+def make_env(
+    scenario: str | Scenario = "far",
+    seq: str = "fixed",
+    num_envs: int = 8,
+    scene: PanelScene | None = None,
+    frames: int = 5,
+    start: str = "random",
+    obs_size: int = 40,
+    grey: bool = False,
+    device: str = "cpu",
+    seed: int | None = None,
+    **scenario_overrides,
+):
+    """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
+
+    Batch size ``[num_envs]``. Keys: ``"observation"`` uint8, ``"action"`` one-hot of 4,
+    ``"distance_cm"``, ``"success"``, ``"position_px"`` (from ``info``), ``"step_count"``, ``"episode_reward"``.
+
+    Args:
+        seq: ``"fixed"``: the observation is the last ``frames`` camera frames
+            ``[frames, C, H, W]`` (newest last). At reset the first frame is repeated
+            (``CatFrames(padding="same")``), as a camera that has not moved yet would show,
+            so a sigma-delta network sees no change before the first move.
+            ``"variable"``: single frames ``[C, H, W]`` and an ``"is_init"`` flag
+            (``InitTracker``), for a policy that carries its own state.
+        Other args as :class:`PanelCenteringVectorEnv`.
+    """
+    import torch
+    from torchrl.data import Unbounded
+    from torchrl.envs import CatFrames, InitTracker, RewardSum, StepCounter, TransformedEnv, UnsqueezeTransform
+    from torchrl.envs.gym_like import default_info_dict_reader
+    from torchrl.envs.libs.gym import GymWrapper
+
+    if seq not in ("fixed", "variable"):
+        raise ValueError(f"seq must be 'fixed' or 'variable', got {seq!r}")
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    vec = PanelCenteringVectorEnv(num_envs, scenario, scene, start=start, obs_size=obs_size, grey=grey,
+                                  autoreset_mode=AutoresetMode.DISABLED, **scenario_overrides)
+    base = GymWrapper(vec, device=device)
+    base.set_info_dict_reader(default_info_dict_reader(
+        ["distance_cm", "success", "position_px"],
+        spec={"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
+              "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
+              "success": Unbounded((num_envs,), dtype=torch.bool)},
+    ))
+    env = TransformedEnv(base)
+    if seq == "fixed":
+        env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["observation"]))
+        env.append_transform(CatFrames(N=frames, dim=-4, in_keys=["observation"], out_keys=["observation"], padding="same"))
+    else:
+        env.append_transform(InitTracker())
+    env.append_transform(StepCounter())
+    env.append_transform(RewardSum())
+    if seed is not None:
+        env.set_seed(seed)
+    return env
