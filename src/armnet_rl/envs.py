@@ -320,12 +320,11 @@ class PanelCenteringVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 8, scenario: str | Scenario = "far", scene: PanelScene | None = None,
                  start: str = "random", obs_size: int = 40, grey: bool = False,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, **scenario_overrides):
-        try:
-            self.autoreset_mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}") from None
-        if self.autoreset_mode not in (AutoresetMode.DISABLED, AutoresetMode.SAME_STEP):
+        modes = {"disabled": AutoresetMode.DISABLED, "same_step": AutoresetMode.SAME_STEP}
+        mode = modes.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
+        if mode not in modes.values():
             raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
+        self.autoreset_mode = mode
         self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides)
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}

@@ -1,0 +1,174 @@
+"""The centring task: rules, Gymnasium conformance, vector env, TorchRL env."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import armnet_rl  # noqa: F401  (registers the env)
+from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env, scenario_from
+
+UP, DOWN, LEFT, RIGHT = range(4)
+
+
+def test_registered_env_passes_gymnasium_check_env(small_scene):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("armnet_rl/PanelCentering-v0", scenario="far", scene=small_scene)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (3, 40, 40) and obs.dtype == np.uint8
+    assert set(info) >= {"distance_cm", "position_px", "success"}
+
+
+def test_grid_counts_are_the_papers(full_scene):
+    far = PanelCenteringEnv("far", scene=full_scene)
+    close = PanelCenteringEnv("close", scene=full_scene)
+    assert far.unwrapped.grid_starts.shape == (3672, 2)
+    assert close.unwrapped.grid_starts.shape == (4992, 2)
+    g = far.grid_starts
+    # 1 cm spacing, inside the panel
+    assert np.allclose(np.diff(np.unique(g[:, 0])), 100) and np.allclose(np.diff(np.unique(g[:, 1])), 100)
+    assert g.min() >= 0 and g[:, 0].max() <= 6797 and g[:, 1].max() <= 5398
+
+
+def test_grid_start_walks_the_grid_in_order(small_scene):
+    env = PanelCenteringEnv("far", scene=small_scene, start="grid")
+    seen = [env.reset()[1]["position_px"] for _ in range(len(env.grid_starts) + 2)]
+    assert np.array_equal(np.array(seen[:-2]), env.grid_starts)
+    assert np.array_equal(seen[-2], env.grid_starts[0])  # wraps around
+
+
+def _env_at(scene, offset_cm, **kw):
+    env = PanelCenteringEnv("far", scene=scene, **kw)
+    start = np.array(scene.target_px) + np.array(offset_cm) * scene.px_per_cm
+    env.reset(options={"start_px": start})
+    return env
+
+
+def test_reward_is_plus_one_closer_minus_one_otherwise(small_scene):
+    env = _env_at(small_scene, (12.0, 8.0))
+    _, r, term, trunc, _ = env.step(LEFT)  # closer in x
+    assert (r, term, trunc) == (1.0, False, False)
+    _, r, *_ = env.step(DOWN)  # farther in y (y grows downward)
+    assert r == -1.0
+    _, r, *_ = env.step(UP)
+    assert r == 1.0
+
+
+def test_success_terminates_with_final_reward(small_scene):
+    env = _env_at(small_scene, (4.0, 0.0))  # one step right of the target
+    _, r, term, trunc, info = env.step(LEFT)
+    assert term and not trunc and info["success"] and info["distance_cm"] < 1e-9
+    assert r == pytest.approx(1.0)  # distance 0: the final reward adds nothing
+    env = _env_at(small_scene, (6.5, 0.0), success_radius_cm=3.0)
+    _, r, term, _, info = env.step(LEFT)
+    assert term and info["success"] and info["distance_cm"] == pytest.approx(2.5)
+    assert r == pytest.approx(1.0 - 2.5 / 4.0)  # -scale * d / step
+
+
+def test_leaving_the_panel_terminates_without_success(small_scene):
+    env = PanelCenteringEnv("far", scene=small_scene)
+    env.reset(options={"start_px": (2.0, 500.0)})
+    _, r, term, trunc, info = env.step(LEFT)
+    assert term and not trunc and not info["success"]
+    d_steps = info["distance_cm"] / 4.0
+    assert r == pytest.approx(-1.0 - d_steps)
+
+
+def test_step_limit_truncates(small_scene):
+    env = _env_at(small_scene, (20.0, 20.0), max_steps=3)
+    outs = [env.step(a) for a in (LEFT, RIGHT, LEFT)]
+    assert [o[3] for o in outs] == [False, False, True] and not any(o[2] for o in outs)
+
+
+def test_random_starts_are_on_the_panel_and_reproducible(small_scene):
+    env = PanelCenteringEnv("far", scene=small_scene)
+    a = [env.reset(seed=5)[1]["position_px"]] + [env.reset()[1]["position_px"] for _ in range(20)]
+    b = [env.reset(seed=5)[1]["position_px"]] + [env.reset()[1]["position_px"] for _ in range(20)]
+    assert np.array_equal(a, b)
+    a = np.array(a)
+    assert (a >= 0).all() and (a[:, 0] < 1360).all() and (a[:, 1] < 1080).all()
+
+
+def test_vector_env_is_bit_identical_to_single_envs(small_scene):
+    n, steps = 6, 40
+    rng = np.random.default_rng(1)
+    vec = PanelCenteringVectorEnv(n, "far", scene=small_scene)
+    singles = [PanelCenteringEnv("far", scene=small_scene) for _ in range(n)]
+    starts = rng.uniform((0, 0), (1360, 1080), (n, 2)).round()
+    obs_v, _ = vec.reset(options={"start_px": starts})
+    obs_s = [e.reset(options={"start_px": s})[0] for e, s in zip(singles, starts)]
+    assert np.array_equal(obs_v, np.stack(obs_s))
+    for _ in range(steps):
+        actions = rng.integers(0, 4, n)
+        ov, rv, tv, uv, iv = vec.step(actions)
+        outs = [e.step(a) for e, a in zip(singles, actions)]
+        assert np.array_equal(ov, np.stack([o[0] for o in outs]))
+        assert np.array_equal(rv, [o[1] for o in outs])
+        assert np.array_equal(tv, [o[2] for o in outs]) and np.array_equal(uv, [o[3] for o in outs])
+        assert np.array_equal(iv["distance_cm"], [o[4]["distance_cm"] for o in outs])
+        done = tv | uv
+        if done.any():
+            new = rng.uniform((0, 0), (1360, 1080), (int(done.sum()), 2)).round()
+            vec.reset(options={"reset_mask": done, "start_px": new})
+            for e, s in zip([e for e, d in zip(singles, done) if d], new):
+                e.reset(options={"start_px": s})
+
+
+def test_vector_env_same_step_autoreset(small_scene):
+    vec = PanelCenteringVectorEnv(2, "far", scene=small_scene, autoreset_mode="same_step")
+    t = np.array(small_scene.target_px)
+    vec.reset(seed=0, options={"start_px": [t + (80.0, 0.0), t + (400.0, 400.0)]})
+    obs, r, term, trunc, info = vec.step(np.array([LEFT, LEFT]))
+    assert term.tolist() == [True, False]
+    assert info["_final_obs"].tolist() == [True, False] and info["final_info"]["success"][0]
+    assert not np.array_equal(info["position_px"][0], t)  # already restarted
+
+
+@pytest.mark.parametrize("seq", ["fixed", "variable"])
+def test_torchrl_env_specs_and_rollout(small_scene, seq):
+    from torchrl.envs.utils import check_env_specs
+
+    env = make_env("far", seq, num_envs=3, scene=small_scene, seed=0)
+    check_env_specs(env)
+    td = env.rollout(30, break_when_any_done=False)
+    obs = td["observation"]
+    assert obs.dtype == torch.uint8
+    if seq == "fixed":
+        assert obs.shape == (3, 30, 5, 3, 40, 40)
+        # At reset the first frame is repeated into all five slots.
+        first = td[:, 0]["observation"]
+        assert (first == first[:, -1:]).all()
+        # Later, the newest frame is last and the stack shifts by one per step.
+        assert torch.equal(td[:, 1]["observation"][:, :-1], td[:, 0]["next", "observation"][:, :-1])
+        assert torch.equal(td[:, 0]["next", "observation"][:, -1], td[:, 1]["observation"][:, -1]) or td[:, 0]["next", "done"].any()
+    else:
+        assert obs.shape == (3, 30, 3, 40, 40)
+        assert td[:, 0]["is_init"].all()
+    assert {"step_count", "episode_reward", "distance_cm", "success", "position_px"} <= set(td.keys())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(scenario="middle"), "unknown scenario 'middle'"),
+        (dict(step_cm=0.0), "step_cm must be a number > 0"),
+        (dict(step_cm=-2.0), "step_cm must be a number > 0"),
+        (dict(view_cm=45.0), "does not fit the padded scene"),
+        (dict(max_steps=0), "max_steps must be an integer >= 1"),
+        (dict(start="corner"), "start must be 'random' or 'grid'"),
+        (dict(spin=3), "unknown scenario fields"),
+    ],
+)
+def test_bad_env_arguments_raise_before_work(small_scene, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PanelCenteringEnv(scene=small_scene, **kwargs)
+
+
+def test_scenario_defaults_follow_the_paper():
+    far, close = scenario_from("far"), scenario_from("close")
+    assert (far.view_cm, close.view_cm) == (40.0, 20.0)
+    # Every lattice of moves has a point inside the success radius.
+    assert far.success_radius_cm > far.step_cm / np.sqrt(2) and close.success_radius_cm > close.step_cm / np.sqrt(2)
