@@ -11,6 +11,7 @@ an ANN's ``state_dict`` into such a network with ``strict=False``.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import torch
@@ -84,16 +85,26 @@ class ArmNet(nn.Module):
             "flatten": Flatten(),
         }
         shape = (in_channels, image_size, image_size)
-        shapes = {}  # per layer: the shape of one frame's output
-        for name, layer in layers.items():
-            shape = layer.out_shape(shape)
-            shapes[name] = shape
+        for layer in layers.values():
+            shape = layer.out_shape(shape)  # 1764 for 40 x 40 frames
         layers["dense1"] = Dense(shape[0], 100, activation=nn.Tanh(), threshold=threshold, **delta)
-        shapes["dense1"] = (100,)
         layers["output"] = Output(100, n_actions)
-        shapes["output"] = (n_actions,)
         self.layers = nn.ModuleDict(layers)
-        self._out_shapes = shapes
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Variance-preserving init: normal weights of std ``gain / sqrt(fan_in)``, zero biases.
+
+        Gains: sqrt(2) before ReLU (He), 5/3 before TanH, 1 for the Q-values. Each layer's
+        activations then keep the size of its input. PyTorch's default init shrinks them about
+        2.5x per layer, which leaves a sigma-delta net at threshold 0.5 dead at the start (no
+        events past conv2, no gradient for the last weights). Both kinds share this init.
+        """
+        gains = {"conv1": math.sqrt(2), "conv2": math.sqrt(2), "conv3": math.sqrt(2), "dense1": 5 / 3, "output": 1.0}
+        for name, gain in gains.items():
+            synapse = self.layers[name].synapse
+            nn.init.normal_(synapse.weight, 0.0, gain / math.sqrt(synapse.weight[0].numel()))
+            nn.init.zeros_(synapse.bias)
 
     # ----- state ---------------------------------------------------------------------------
     @property
