@@ -1,0 +1,193 @@
+"""ArmNet: the paper's geometry, one definition for both kinds, equivalence and its bound, gradients."""
+import pytest
+import torch
+import torch.nn.functional as F
+
+from armnet_rl.models import ArmNet
+from armnet_rl.sdnn import ActivityCounter
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+def sliding_frames(B=2, T=6, step=1, channels=3, dtype=torch.uint8):
+    """Frames of a random scene seen through a window that moves ``step`` px per frame."""
+    scene = torch.randint(0, 256, (B, channels, 40 + step * T, 40 + step * T), dtype=torch.uint8)
+    frames = torch.stack([scene[:, :, t * step : t * step + 40, t * step : t * step + 40] for t in range(T)], 1)
+    return frames if dtype == torch.uint8 else frames.to(dtype) / 255
+
+
+def pair(threshold=0.0, **kwargs):
+    ann = ArmNet("ann", **kwargs)
+    sd = ArmNet("sigma_delta", threshold=threshold, **kwargs)
+    sd.load_state_dict(ann.state_dict())
+    return ann, sd
+
+
+def test_paper_geometry_parameters_and_macs():
+    net = ArmNet("ann")
+    assert sum(p.numel() for p in net.parameters()) == 197_088
+    assert net.macs_per_frame() == 1_612_120
+    shapes = ArmNet("sigma_delta").state_shapes()
+    assert shapes["conv1_ref"] == (24, 19, 19)
+    assert shapes["conv2_ref"] == (36, 9, 9)
+    assert shapes["conv3_ref"] == (36, 7, 7)
+    assert net.layers.dense1.synapse.in_features == 1764
+    assert ArmNet("ann", in_channels=1).macs_per_frame() == 1_612_120 - 2 * 24 * 19 * 19 * 9
+
+
+def test_counted_macs_of_one_frame_total_1612120():
+    counter = ActivityCounter()
+    ArmNet("sigma_delta")(sliding_frames(B=1, T=1), counter=counter)
+    assert counter.summary()["per_frame"]["first"]["total"]["macs"] == 1_612_120
+
+
+@pytest.mark.parametrize("dtype", [torch.uint8, torch.float32])
+def test_threshold_zero_equals_the_ann_at_every_step(dtype):
+    ann, sd = pair(0.0)
+    frames = sliding_frames(dtype=dtype)
+    q_ann, no_state = ann(frames)
+    q_sd, _ = sd(frames)
+    assert q_ann.shape == (2, 6, 4) and no_state == {}
+    torch.testing.assert_close(q_sd, q_ann, atol=1e-5, rtol=1e-4)
+
+
+def test_uint8_frames_are_normalised_to_unit_range():
+    net = ArmNet("ann")
+    frames = sliding_frames()
+    torch.testing.assert_close(net(frames)[0], net(frames.float() / 255)[0])
+
+
+def test_state_carries_across_calls_and_the_state_has_the_declared_shapes():
+    _, sd = pair(0.3)
+    frames = sliding_frames()
+    q_whole, state_whole = sd(frames)
+    q_head, state = sd(frames[:, :4])
+    q_tail, state_tail = sd(frames[:, 4:], state)
+    torch.testing.assert_close(torch.cat([q_head, q_tail], 1), q_whole)
+    assert set(state_tail) == set(sd.state_names)
+    for name, shape in sd.state_shapes().items():
+        assert state_tail[name].shape == (2, *shape)
+        torch.testing.assert_close(state_tail[name], state_whole[name])
+
+
+def test_a_zero_state_is_the_reset():
+    _, sd = pair(0.3)
+    frames = sliding_frames()
+    torch.testing.assert_close(sd(frames, sd.zero_state(2))[0], sd(frames)[0])
+    reset = torch.zeros(2, 6, dtype=torch.bool)
+    reset[1, 3] = True
+    q, _ = sd(frames, None, reset)
+    torch.testing.assert_close(q[1:, 3:], sd(frames[1:, 3:])[0])
+    torch.testing.assert_close(q[0], sd(frames[:1])[0][0])
+
+
+def test_with_a_threshold_every_layer_is_the_ann_on_reconstructions_within_the_threshold():
+    """The bound, layer by layer: each delta's reconstruction ``*_ref`` is within ``threshold`` of
+    what the ANN layer computes from the previous reconstruction, and Q is the output layer on
+    the last one. The network-level bound follows by propagation (next test)."""
+    th = 0.05
+    ann, sd = pair(th)
+    frames = sliding_frames(dtype=torch.float32)
+    q_sd, state = sd(frames)
+    L = ann.layers
+    x = frames[:, -1]
+    assert (state["input_ref"] - x).abs().max() <= th + 1e-6
+    received = state["input_ref"]
+    for name in ("conv1", "conv2", "conv3"):
+        assert (state[f"{name}_ref"] - L[name].plain(received)).abs().max() <= th + 1e-5
+        received = state[f"{name}_ref"]
+    received = L["dense1"].plain(received.flatten(1))
+    assert (state["dense1_ref"] - received).abs().max() <= th + 1e-5
+    torch.testing.assert_close(q_sd[:, -1], L["output"].plain(state["dense1_ref"]), atol=1e-5, rtol=1e-4)
+    assert (q_sd - ann(frames)[0]).abs().max() > 1e-4, "a threshold of 0.05 must change something"
+
+
+def lipschitz_bound(net, threshold):
+    """|q_sd - q_ann| <= this: every delta adds at most ``threshold`` of error per unit, every layer
+    multiplies the error by its largest row sum of |W| (ReLU and TanH are 1-Lipschitz)."""
+    err = threshold
+    for name in ("conv1", "conv2", "conv3", "dense1"):
+        err = net.layers[name].synapse.weight.abs().flatten(1).sum(1).max().item() * err + threshold
+    return net.layers.output.synapse.weight.abs().sum(1).max().item() * err
+
+
+@pytest.mark.parametrize("threshold", [0.01, 0.5])
+def test_with_a_threshold_the_q_difference_is_within_the_lipschitz_bound(threshold):
+    ann, sd = pair(threshold)
+    frames = sliding_frames()
+    diff = (sd(frames)[0] - ann(frames)[0]).abs().max().item()
+    assert 0 < diff <= lipschitz_bound(sd, threshold)
+
+
+def test_state_dicts_load_across_kinds_both_ways():
+    ann, sd = ArmNet("ann"), ArmNet("sigma_delta", threshold=0.5)
+    assert list(ann.state_dict()) == list(sd.state_dict())
+    sd.load_state_dict(ann.state_dict())
+    ann2 = ArmNet("ann")
+    ann2.load_state_dict(sd.state_dict())
+    for a, b in zip(ann.state_dict().values(), ann2.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_learnable_thresholds_are_the_only_extra_parameters():
+    ann, sd = ArmNet("ann"), ArmNet("sigma_delta", threshold=0.5, learnable_threshold=True)
+    result = sd.load_state_dict(ann.state_dict(), strict=False)
+    assert result.unexpected_keys == []
+    assert sorted(result.missing_keys) == sorted(
+        ["layers.input.delta.threshold"] + [f"layers.{n}.neuron.delta.threshold" for n in ("conv1", "conv2", "conv3", "dense1")]
+    )
+
+
+@pytest.mark.parametrize("kind, learnable", [("ann", False), ("sigma_delta", False), ("sigma_delta", True)])
+def test_gradients_reach_every_parameter(kind, learnable):
+    net = ArmNet(kind, threshold=0.5, learnable_threshold=learnable) if kind == "sigma_delta" else ArmNet(kind)
+    q, _ = net(sliding_frames(T=5))
+    F.mse_loss(q, torch.randn_like(q)).backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_static_frames_send_no_events_after_the_first():
+    _, sd = pair(0.0)
+    frames = sliding_frames(T=1).expand(2, 4, 3, 40, 40)
+    counter = ActivityCounter()
+    sd(frames, counter=counter)
+    stats = counter.summary()
+    assert stats["frames"] == {"first": 2, "later": 6}
+    assert stats["per_frame"]["first"]["total"]["events"] > 0
+    assert stats["per_frame"]["later"]["total"]["events"] == 0
+    assert stats["per_frame"]["later"]["total"]["macs"] == 1_612_120
+
+
+def test_the_ann_counts_nonzero_activations_with_every_frame_a_first_frame():
+    counter = ActivityCounter()
+    ArmNet("ann")(sliding_frames(T=3), counter=counter)
+    stats = counter.summary()
+    assert stats["frames"] == {"first": 6, "later": 0}
+    rows = stats["per_frame"]["first"]
+    assert 0 < rows["conv2"]["event_rate"] < 1  # ReLU zeros are not events
+    assert rows["total"]["synops_exact"] < rows["total"]["macs"]
+
+
+@pytest.mark.parametrize(
+    "make, frames, match",
+    [
+        (lambda: ArmNet("cnn"), None, "kind"),
+        (lambda: ArmNet("ann", learnable_threshold=True), None, "learnable_threshold"),
+        (lambda: ArmNet("ann", image_size=10), None, "image_size"),
+        (lambda: ArmNet("ann"), torch.zeros(2, 3, 40, 40), r"frames must be \[B, T, 3, 40, 40\]"),
+        (lambda: ArmNet("ann", in_channels=1), torch.zeros(1, 1, 3, 40, 40), "frames must be"),
+        (lambda: ArmNet("ann"), torch.zeros(1, 1, 3, 40, 40, dtype=torch.int32), "uint8 or floating"),
+        (lambda: ArmNet("sigma_delta"), "partial-state", "state lacks"),
+    ],
+)
+def test_user_errors_are_value_errors(make, frames, match):
+    with pytest.raises(ValueError, match=match):
+        net = make()
+        if isinstance(frames, str):
+            net(sliding_frames(T=1), {"input_ref": torch.zeros(2, 3, 40, 40)})
+        elif frames is not None:
+            net(frames)
