@@ -77,11 +77,18 @@ def test_a_zero_state_is_the_reset():
     _, sd = pair(0.3)
     frames = sliding_frames()
     torch.testing.assert_close(sd(frames, sd.zero_state(2))[0], sd(frames)[0])
+    _, old_state = sd(sliding_frames())  # a state from other frames, to be forgotten
     reset = torch.zeros(2, 6, dtype=torch.bool)
+    reset[0, 0] = True
     reset[1, 3] = True
-    q, _ = sd(frames, None, reset)
+    q, _ = sd(frames, old_state, reset)
+    torch.testing.assert_close(q[:1], sd(frames[:1])[0])
     torch.testing.assert_close(q[1:, 3:], sd(frames[1:, 3:])[0])
-    torch.testing.assert_close(q[0], sd(frames[:1])[0][0])
+    assert not torch.allclose(q[1:, :3], sd(frames[1:, :3])[0])  # before its reset, sample 1 kept its state
+    state = old_state
+    for t in range(6):  # one step per call, as when acting
+        q_t, state = sd(frames[:, t : t + 1], state, reset[:, t : t + 1])
+        torch.testing.assert_close(q_t[:, 0], q[:, t], atol=1e-5, rtol=1e-4)
 
 
 def test_with_a_threshold_every_layer_is_the_ann_on_reconstructions_within_the_threshold():

@@ -90,6 +90,7 @@ class ArmNet(nn.Module):
         layers["dense1"] = Dense(shape[0], 100, activation=nn.Tanh(), threshold=threshold, **delta)
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
+        self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -114,9 +115,7 @@ class ArmNet(nn.Module):
         ``ref`` is a delta encoder's reconstruction (what the next layer has received in sum),
         ``sigma`` a layer's running sum of its weighted inputs. Empty for the ANN.
         """
-        if self.kind == "ann":
-            return ()
-        return tuple(f"{name}_{part}" for name, layer in self.layers.items() for part in layer.state_names)
+        return self._state_names
 
     def state_shapes(self) -> dict[str, tuple[int, ...]]:
         """Shape of each state tensor for one sample (no batch dim)."""
@@ -179,12 +178,18 @@ class ArmNet(nn.Module):
             if state is None:
                 first[:, 0] = True
             counter.add_frames(first)
+        if reset is not None and state is not None:
+            # A reset at the first step is the zero state: fold it into the state, so that a
+            # one-step call (acting) needs no reset inside the layers.
+            keep = ~reset[:, 0]
+            state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
+        layer_reset = None if reset is None or T == 1 else reset
         new_state: State = {}
         for name, layer in self.layers.items():
             if counter is not None:
                 layer.count(x, first, counter, name)
             layer_state = None if state is None or not layer.state_names else {p: state[f"{name}_{p}"] for p in layer.state_names}
-            x, out_state = layer(x, layer_state, reset)
+            x, out_state = layer(x, layer_state, layer_reset)
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
         return x, new_state
 

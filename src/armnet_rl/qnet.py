@@ -180,6 +180,7 @@ class SigmaDeltaQNet(_ArmQNet):
             raise ValueError(f"max_len must be >= 1 or None, got {max_len!r}")
         self.max_len = max_len
         self.default_recurrent_mode = bool(default_recurrent_mode)
+        self._state_shapes = net.state_shapes()
         self.state_keys = [(STATE_KEY, name) for name in net.state_names] + [STEP_KEY]
         self.in_keys = [observation_key, *self.state_keys, "is_init"]
         self.out_keys = [action_value_key, *(("next", *key) for key in self.state_keys)]
@@ -215,8 +216,7 @@ class SigmaDeltaQNet(_ArmQNet):
             state, steps = None, torch.zeros(n, dtype=torch.int64, device=frames.device)
             reset = torch.ones_like(reset)
         else:
-            shapes = self.net.state_shapes()
-            state = {key[1]: value.reshape(n, *shapes[key[1]]) for key, value in zip(self.state_keys[:-1], stored[:-1])}
+            state = {key[1]: value.reshape(n, *self._state_shapes[key[1]]) for key, value in zip(self.state_keys[:-1], stored[:-1])}
             steps = stored[-1].reshape(n)
             if self.max_len is not None:
                 reset = reset | (steps >= self.max_len)
