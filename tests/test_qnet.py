@@ -287,3 +287,22 @@ def test_bad_observations_are_value_errors():
     variable = make_qnet("sigma_delta", "variable")
     with pytest.raises(ValueError, match="is_init"):
         variable(one_frame)
+
+
+@pytest.mark.parametrize("seq", ["fixed", "variable"])
+def test_dqn_loss_trains_through_the_module(seq):
+    """DQNLoss runs under set_recurrent_mode(True): a flat batch in fixed mode, [B, T] slices
+    (state keys dropped, as a replay buffer may store them) in variable mode."""
+    from torchrl.objectives import DQNLoss
+
+    env = ShiftEnv(n=2, length=3, stack=5 if seq == "fixed" else 0)
+    qnet = make_qnet("sigma_delta", seq, threshold=0.5)
+    data, _ = collect(qnet, env, frames=16)
+    sample = data.reshape(-1) if seq == "fixed" else data.exclude("sd_state", ("next", "sd_state"))
+    loss = DQNLoss(QValueActor(qnet, spec=env.action_spec, action_space="one_hot"), delay_value=True)
+    loss.make_value_estimator(gamma=0.9)
+    with pytest.warns(UserWarning, match="target"):  # no target updater in this test
+        value = loss(sample)["loss"]
+    value.backward()
+    assert torch.isfinite(value) and qnet.net.layers.conv1.synapse.weight.grad.abs().sum() > 0
+    assert sample["td_error"].shape[: sample.batch_dims] == sample.batch_size
