@@ -236,3 +236,12 @@ def test_exact_synops_equal_macs_when_every_input_is_active():
     assert row["synops_exact"] == row["macs"]
     assert row["synops"] > row["macs"]  # the PilotNet formula ignores the unpadded border
     assert math.isclose(row["event_rate"], 1.0)
+
+
+def test_returned_state_carries_no_autograd_graph():
+    x = torch.randn(2, 3, 2, 9, 9, requires_grad=True)
+    for block in (Conv(2, 3, 3, 2, activation=nn.ReLU(), threshold=0.1), Conv(2, 3, 3, 2, activation=nn.ReLU())):
+        _, state = block(x)
+        assert all(v.grad_fn is None and not v.requires_grad for v in state.values())
+    _, state = Output(4, 2)(torch.randn(2, 3, 4))
+    assert state["sigma"].grad_fn is None

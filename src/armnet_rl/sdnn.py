@@ -18,7 +18,8 @@ Conventions (unlike slayer, time is the second axis, not the last):
 - Sequences are ``[B, T, ...]``: ``[B, T, C, H, W]`` for conv layers, ``[B, T, F]`` for dense.
 - State is explicit and has no time axis: ``[B, ...]``. Every stateful block takes its state as
   a ``dict[str, Tensor]`` (or ``None`` for the zero state, which *is* the reset) and returns the
-  new one. Nothing is cached on the module, nothing depends on the batch size.
+  new one. Nothing is cached on the module, nothing depends on the batch size. States carry no
+  gradient (they are detached on the way in and out), so they can be stored as they are.
 - ``reset`` is an optional bool ``[B, T]``: where it is True the block starts from the zero
   state *at* that step (before processing it), as TorchRL's ``is_init`` means.
 - The synapses run on all ``T`` steps in one call and sigma is a cumulative sum; only the
@@ -169,7 +170,7 @@ class Sigma(nn.Module):
         total = z.cumsum(dim=1)
         if reset is None:
             s = total if state is None else total + state["acc"].detach().unsqueeze(1)
-            return s, {"acc": s[:, -1]}
+            return s, {"acc": s[:, -1].detach()}
         B, T = reset.shape
         feature_dims = [1] * (z.ndim - 2)
         steps = torch.arange(T, device=z.device).expand(B, T)
@@ -181,7 +182,7 @@ class Sigma(nn.Module):
         if state is not None:
             never_reset = (last_reset < 0).view(B, T, *feature_dims)
             s = s + never_reset * state["acc"].detach().unsqueeze(1)
-        return s, {"acc": s[:, -1]}
+        return s, {"acc": s[:, -1].detach()}
 
 
 class SigmaDelta(nn.Module):
