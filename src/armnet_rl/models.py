@@ -44,7 +44,9 @@ class ArmNet(nn.Module):
     - ``state``: ``None`` (the zero state) or a dict with the tensors named in
       ``state_names``, each ``[B, *state_shapes()[name]]``. The ANN has no state (``{}``).
     - ``reset``: optional bool ``[B, T]``; the network starts from the zero state at those steps.
-    - ``counter``: an ``ActivityCounter`` to record events and synaptic operations into.
+    - ``counter``: an ``ActivityCounter`` to record events and synaptic operations into. For the
+      ANN, "events" are the nonzero inputs of each layer (what a zero-skipping ANN would compute)
+      and every frame counts as a first frame.
     """
 
     def __init__(
