@@ -148,9 +148,16 @@ class PanelTask:
     the final reward is the distance in steps, negated).
     """
 
-    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start: str = "random"):
+    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random"):
+        self.start_list = None
+        if not isinstance(start, str):
+            # An explicit list of starts [M, 2] px, walked in order like the grid.
+            self.start_list = np.asarray(start, dtype=np.float64).reshape(-1, 2)
+            if len(self.start_list) == 0:
+                raise ValueError("start list is empty: expected an array [M, 2] of (x, y) px, M >= 1")
+            start = "grid"
         if start not in ("random", "grid"):
-            raise ValueError(f"start must be 'random' or 'grid', got {start!r}")
+            raise ValueError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.scene, self.scenario, self.camera, self.start = scene, scenario, camera, start
@@ -188,9 +195,10 @@ class PanelTask:
     def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """``count`` starts: the next grid points in order, or uniform over the panel (away from success)."""
         if self.start == "grid":
-            idx = (self.grid_cursor + np.arange(count)) % len(self.grid_starts)
-            self.grid_cursor = int((self.grid_cursor + count) % len(self.grid_starts))
-            return self.grid_starts[idx].copy()
+            starts = self.grid_starts if self.start_list is None else self.start_list
+            idx = (self.grid_cursor + np.arange(count)) % len(starts)
+            self.grid_cursor = int((self.grid_cursor + count) % len(starts))
+            return starts[idx].copy()
         w, h = self.scene.size_px
         out = np.empty((count, 2))
         todo = np.arange(count)
@@ -241,8 +249,9 @@ class PanelCenteringEnv(gym.Env):
         scenario: ``"far"`` (40 cm view, about 50 cm from the panel) or ``"close"`` (20 cm,
             about 25 cm), or a :class:`Scenario`.
         scene: the panel; default the built-in one.
-        start: ``"random"`` (uniform over the panel) or ``"grid"`` (the evaluation grid,
-            start after start, in order; see ``grid_starts``).
+        start: ``"random"`` (uniform over the panel), ``"grid"`` (the evaluation grid,
+            start after start, in order; see ``grid_starts``) or an array ``[M, 2]`` of
+            (x, y) px walked in the same way.
         obs_size: side of the observation in px.
         grey: one grey channel instead of RGB.
         **scenario_overrides: fields of :class:`Scenario` to change, e.g. ``step_cm=2.0``.
@@ -394,6 +403,7 @@ def make_env(
     grey: bool = False,
     device: str = "cpu",
     seed: int | None = None,
+    window: int | None = None,
     **scenario_overrides,
 ):
     """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
@@ -408,6 +418,9 @@ def make_env(
             so a sigma-delta network sees no change before the first move.
             ``"variable"``: single frames ``[C, H, W]`` and an ``"is_init"`` flag
             (``InitTracker``), for a policy that carries its own state.
+        window: variable mode only: also keep the last ``window`` frames under ``"frames"``
+            ``[window, C, H, W]`` (same padding as the fixed mode), so that a learner can
+            re-run the stateful policy from zero on what it saw (see ``armnet_rl.agent``).
         Other args as :class:`PanelCenteringVectorEnv`.
     """
     import torch
@@ -435,6 +448,9 @@ def make_env(
         env.append_transform(CatFrames(N=frames, dim=-4, in_keys=["observation"], out_keys=["observation"], padding="same"))
     else:
         env.append_transform(InitTracker())
+        if window is not None:
+            env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["frames"]))
+            env.append_transform(CatFrames(N=window, dim=-4, in_keys=["frames"], out_keys=["frames"], padding="same"))
     env.append_transform(StepCounter())
     env.append_transform(RewardSum())
     if seed is not None:

@@ -1,0 +1,2 @@
+# The plain ArmNet (same parameters, frame by frame).
+kind: ann

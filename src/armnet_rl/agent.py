@@ -1,0 +1,230 @@
+"""The DQN agent: one factory per TorchRL part, each built from its config, and ``update()``.
+
+Parts (TorchRL's reference-script layout): the training env (:func:`make_train_env`), the
+Q-network and greedy actor (:func:`make_actor`), epsilon-greedy exploration
+(:func:`make_exploration`), the collector (:func:`make_collector`), the prioritized replay
+buffer (:func:`make_replay_buffer`), the DQN loss with its hard target update
+(:func:`make_loss`), the optimiser (:func:`make_optimizer`), and one optimisation step
+(:meth:`Agent.update`).
+
+How the variable mode learns with its state
+-------------------------------------------
+In variable mode the sigma-delta policy acts on one frame per step and carries its state
+(31,692 floats, 127 kB per env) in the TensorDict. Storing that state with every transition
+would cost 254 kB per transition (state and next state): 25 GB for 100k transitions. We do
+not store it. The state is a deterministic function of the frames seen since the last reset,
+and the policy resets at every episode start and after ``max_len`` frames, so the env keeps
+the last ``max_len`` frames under ``"frames"`` and the learner re-runs the network from the
+zero state on the last ``(step_count mod max_len) + 1`` of them (:class:`WindowQNet`). That
+is exactly the state the policy had when it acted, threshold effects included; the same on
+``("next", "frames")`` gives the target's next state. So the targets use the right next
+state and need no slice sampling: each transition is a sample on its own, and the
+prioritized sampler works as in the fixed mode.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
+
+from .envs import make_env
+from .qnet import make_qnet
+from .scene import PanelScene, builtin_panel
+
+__all__ = [
+    "Agent",
+    "WindowQNet",
+    "make_scene",
+    "make_train_env",
+    "make_actor",
+    "make_exploration",
+    "make_collector",
+    "make_replay_buffer",
+    "make_loss",
+    "make_optimizer",
+    "buffer_exclude_keys",
+]
+
+
+# ---------------------------------------------------------------------- env
+def make_scene(cfg) -> PanelScene:
+    """The built-in panel, or the user's photo when ``env.scene.image`` is set."""
+    s = cfg.env.scene
+    if s.image is not None:
+        extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
+        return PanelScene.from_file(s.image, s.annotation, **extra)
+    extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
+    return builtin_panel(seed=s.seed, **extra)
+
+
+def scenario_overrides(cfg) -> dict:
+    e = cfg.env
+    return dict(step_cm=e.step_cm, success_radius_cm=e.success_radius_cm, max_steps=e.max_steps,
+                final_reward_scale=e.final_reward_scale)
+
+
+def needs_window(cfg) -> bool:
+    """Variable-mode sigma-delta training re-runs the policy on stored windows of frames."""
+    return cfg.seq.mode == "variable" and cfg.model.kind == "sigma_delta"
+
+
+def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None):
+    """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`."""
+    return make_env(
+        cfg.env.scenario, cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene, frames=cfg.seq.frames,
+        start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device, seed=seed,
+        window=cfg.seq.max_len if needs_window(cfg) else None, **scenario_overrides(cfg),
+    )
+
+
+# ---------------------------------------------------------------------- networks
+class WindowQNet(TensorDictModuleBase):
+    """Q of the variable-mode policy, re-computed from the frames it saw (see module doc).
+
+    Reads ``"frames"`` ``[*B, W, C, H, W]`` (newest last) and ``"step_count"`` ``[*B, 1]``
+    (steps since the episode start); runs the sigma-delta network from the zero state on the
+    last ``(step_count mod max_len) + 1`` frames; writes ``"action_value"`` ``[*B, n]``.
+    """
+
+    def __init__(self, qnet, frames_key="frames", step_key="step_count"):
+        super().__init__()
+        self.qnet = qnet
+        self.max_len = qnet.max_len
+        self.in_keys = [frames_key, step_key]
+        self.out_keys = ["action_value"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        frames = td.get(self.in_keys[0])
+        window = frames.shape[-4]
+        context = td.get(self.in_keys[1]).reshape(td.batch_size) % self.max_len + 1
+        start = (window - context).clamp(min=0)
+        is_init = torch.arange(window, device=frames.device) == start.unsqueeze(-1)  # [*B, W]
+        q = self.qnet.q_sequence(frames, is_init)
+        td.set("action_value", q[..., -1, :])
+        return td
+
+
+def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
+    """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
+    qnet = make_qnet(
+        cfg.model.kind, cfg.seq.mode, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size,
+        threshold=cfg.model.threshold, learnable_threshold=cfg.model.learnable_threshold,
+        scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
+    )
+    if cfg.train.compile:
+        qnet.net = torch.compile(qnet.net)
+    actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
+    return actor.to(cfg.device), qnet
+
+
+def make_value_network(cfg, qnet, action_spec) -> QValueActor:
+    """What the loss trains: the acting actor's network, or its window re-run in variable mode."""
+    if needs_window(cfg):
+        return QValueActor(WindowQNet(qnet), in_keys=["frames", "step_count"], spec=action_spec, action_space="one_hot")
+    return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
+
+
+def make_exploration(cfg, actor, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
+    """Epsilon-greedy policy; call ``egreedy.step(frames)`` as frames are collected."""
+    e = cfg.exploration
+    egreedy = EGreedyModule(action_spec, eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames)
+    return TensorDictSequential(actor, egreedy), egreedy
+
+
+def make_collector(cfg, env, policy) -> Collector:
+    return Collector(
+        env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
+        init_random_frames=cfg.collector.init_random_frames, device=cfg.device, storing_device="cpu",
+        auto_register_policy_transforms=True,
+    )
+
+
+# ---------------------------------------------------------------------- replay and loss
+def buffer_exclude_keys(cfg, qnet) -> list:
+    """Keys that do not go into the replay buffer: the policy's state, and single frames that
+    the stored window already holds."""
+    keys = []
+    if getattr(qnet, "state_keys", None):
+        keys += ["sd_state", ("next", "sd_state")]
+    if needs_window(cfg):
+        keys += ["observation", ("next", "observation")]
+    keys += ["collector"]
+    return keys
+
+
+def make_replay_buffer(cfg, run_dir: Path | None = None) -> TensorDictPrioritizedReplayBuffer:
+    """Prioritized replay (priorities from the TD error); frames stay uint8 in storage."""
+    b = cfg.buffer
+    # The storage is allocated (and checkpointed) whole: no bigger than the run can fill.
+    capacity = min(b.capacity, cfg.train.frames + cfg.collector.frames_per_batch)
+    if b.storage == "memmap":
+        scratch = Path(run_dir or ".") / "buffer_storage"
+        storage = LazyMemmapStorage(capacity, scratch_dir=scratch)
+    else:
+        storage = LazyTensorStorage(capacity)
+    return TensorDictPrioritizedReplayBuffer(
+        alpha=b.alpha, beta=b.beta_start, storage=storage, batch_size=b.batch_size, priority_key="td_error",
+    )
+
+
+def make_loss(cfg, value_network) -> tuple[DQNLoss, HardUpdate]:
+    loss = DQNLoss(
+        value_network, loss_function=cfg.loss.loss_function, delay_value=True, double_dqn=cfg.loss.double_dqn,
+    )
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    # HardUpdate copies on every (N + 1)-th call of step(): N = period - 1 gives the period.
+    target = HardUpdate(loss, value_network_update_interval=cfg.loss.target_update_period - 1)
+    return loss, target
+
+
+def make_optimizer(cfg, loss) -> torch.optim.Optimizer:
+    return torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+
+
+# ---------------------------------------------------------------------- the learner
+@dataclass
+class Agent:
+    """The learning half of a run: loss, target updater, optimiser, buffer, and counters."""
+
+    cfg: object
+    loss: DQNLoss
+    target: HardUpdate
+    optim: torch.optim.Optimizer
+    buffer: TensorDictPrioritizedReplayBuffer
+    updates: int = 0
+
+    def anneal_beta(self, frames: int) -> float:
+        """Importance-sampling exponent, linear from beta_start to beta_end over the budget."""
+        b = self.cfg.buffer
+        frac = min(1.0, frames / max(1, self.cfg.train.frames))
+        beta = b.beta_start + frac * (b.beta_end - b.beta_start)
+        self.buffer.sampler.beta = beta
+        return beta
+
+    def update(self) -> dict[str, float]:
+        """One optimisation step on a prioritized sample; returns its loss and mean Q."""
+        batch = self.buffer.sample().to(self.cfg.device)
+        out = self.loss(batch)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {loss.item()} at optimisation step {self.updates}")
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.optim.max_grad_norm)
+        self.optim.step()
+        self.target.step()
+        self.buffer.update_tensordict_priority(batch)
+        self.updates += 1
+        return {"loss": loss.item(), "grad_norm": float(grad_norm)}
+
+
+def updates_per_batch(cfg) -> int:
+    return max(1, math.floor(cfg.collector.frames_per_batch / cfg.optim.frames_per_update))

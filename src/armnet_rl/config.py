@@ -1,0 +1,201 @@
+"""Typed configuration of a training run (Hydra structured configs).
+
+The schema below is registered in Hydra's ConfigStore as ``base_config``; ``conf/config.yaml``
+composes it with the groups ``env`` (far, close), ``model`` (sigma_delta, ann) and ``seq``
+(fixed, variable). Hydra rejects unknown keys and wrong types when it composes; the checks
+that need values (budgets > 0, names from a list) are in :func:`validate`.
+
+Defaults are the paper's: threshold 0.5, Adam lr 0.01, weight decay 0, one optimisation per
+10 collected frames, a target copy every 50 optimisations, 5-frame sequences.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+__all__ = ["Config", "ConfigError", "register", "validate"]
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used; the message names it and what is expected."""
+
+
+@dataclass
+class SceneConfig:
+    image: Optional[str] = None  # the user's panel photo; None: the built-in panel
+    annotation: Optional[str] = None  # YAML with target_px and px_per_cm (needed with image)
+    seed: int = 0  # built-in panel only
+    pad_px: Optional[int] = None  # None: the annotation's or 2000 px
+
+
+@dataclass
+class EnvConfig:
+    scenario: str = "far"  # far | close
+    num_envs: int = 16  # envs stepped together by the collector
+    obs_size: int = 40
+    grey: bool = False
+    # None: the scenario's default (see armnet_rl.envs.Scenario).
+    step_cm: Optional[float] = None
+    success_radius_cm: Optional[float] = None
+    max_steps: Optional[int] = None
+    final_reward_scale: Optional[float] = None
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+
+@dataclass
+class ModelConfig:
+    kind: str = "sigma_delta"  # sigma_delta | ann
+    threshold: float = 0.5
+    learnable_threshold: bool = False
+    scale_grad: float = 1.5
+    tau_grad: float = 1.0
+
+
+@dataclass
+class SeqConfig:
+    mode: str = "fixed"  # fixed | variable
+    frames: int = 5  # fixed: frames per decision
+    max_len: int = 5  # variable: the state resets after this many frames
+
+
+@dataclass
+class CollectorConfig:
+    frames_per_batch: int = 160  # per collector iteration, over all envs
+    init_random_frames: int = 1000  # uniform random actions before the policy acts
+
+
+@dataclass
+class BufferConfig:
+    capacity: int = 100_000
+    storage: str = "memory"  # memory | memmap (LazyMemmapStorage under the run dir)
+    batch_size: int = 32
+    alpha: float = 0.6
+    beta_start: float = 0.4
+    beta_end: float = 1.0
+
+
+@dataclass
+class LossConfig:
+    gamma: float = 0.95
+    double_dqn: bool = False
+    loss_function: str = "smooth_l1"  # smooth_l1 | l2
+    target_update_period: int = 50  # optimisation steps between target-network copies
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 0.01
+    weight_decay: float = 0.0
+    frames_per_update: int = 10  # one optimisation step per this many collected frames
+    max_grad_norm: float = 10.0
+
+
+@dataclass
+class ExplorationConfig:
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    annealing_frames: int = 20_000
+
+
+@dataclass
+class EvalConfig:
+    starts: Optional[int] = None  # final evaluation: a subsample of the grid; None: all starts
+    every_frames: int = 10_000  # periodic evaluation period (0: only at the end)
+    periodic_starts: int = 256  # starts of each periodic evaluation
+    batch: int = 1024  # starts evaluated together
+
+
+@dataclass
+class TrainConfig:
+    frames: int = 60_000  # budget of collected frames
+    checkpoint_every_frames: int = 10_000
+    checkpoint_buffer: bool = True  # include the replay buffer, so a resume is exact
+    compile: bool = False  # torch.compile the network
+
+
+@dataclass
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    seq: SeqConfig = field(default_factory=SeqConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    logger: str = "csv"  # csv | tensorboard | none
+    seed: int = 0
+    device: str = "cpu"
+    resume: bool = False
+    progress: bool = True  # tqdm progress bar
+
+
+def register() -> None:
+    """Put the schema into Hydra's ConfigStore (idempotent)."""
+    ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def _choice(value, name, options):
+    if value not in options:
+        raise ConfigError(f"{name}={value!r} is not valid: expected one of {', '.join(options)}")
+
+
+def _positive(value, name, allow_zero=False):
+    ok = isinstance(value, (int, float)) and math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise ConfigError(f"{name}={value!r} is not valid: expected a number {'>=' if allow_zero else '>'} 0")
+
+
+def _get(cfg, dotted: str):
+    return functools.reduce(getattr, dotted.split("."), cfg)
+
+
+def validate(cfg: DictConfig | Config) -> None:
+    """Check values that the schema's types cannot; raises :class:`ConfigError` on the first bad one."""
+    c = cfg
+    _choice(c.env.scenario, "env.scenario", ("far", "close"))
+    _choice(c.model.kind, "model.kind", ("sigma_delta", "ann"))
+    _choice(c.seq.mode, "seq.mode", ("fixed", "variable"))
+    _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
+    _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
+    _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
+    for name in ("env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",
+                 "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
+                 "train.frames", "eval.periodic_starts", "eval.batch", "exploration.annealing_frames",
+                 "train.checkpoint_every_frames"):
+        _positive(_get(c, name), name)
+    for name in ("optim.lr", "optim.max_grad_norm"):
+        _positive(_get(c, name), name)
+    _positive(c.model.threshold, "model.threshold", allow_zero=True)
+    _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
+    _positive(c.collector.init_random_frames, "collector.init_random_frames", allow_zero=True)
+    _positive(c.eval.every_frames, "eval.every_frames", allow_zero=True)
+    for name in ("step_cm", "success_radius_cm", "max_steps"):
+        v = getattr(c.env, name)
+        if v is not None:
+            _positive(v, f"env.{name}")
+    if c.eval.starts is not None:
+        _positive(c.eval.starts, "eval.starts")
+    if not 0 < c.loss.gamma <= 1:
+        raise ConfigError(f"loss.gamma={c.loss.gamma!r} is not valid: expected a number in (0, 1]")
+    for name in ("eps_start", "eps_end"):
+        v = getattr(c.exploration, name)
+        if not 0 <= v <= 1:
+            raise ConfigError(f"exploration.{name}={v!r} is not valid: expected a number in [0, 1]")
+    if c.collector.frames_per_batch % c.env.num_envs:
+        raise ConfigError(
+            f"collector.frames_per_batch={c.collector.frames_per_batch} is not valid: expected a multiple of "
+            f"env.num_envs={c.env.num_envs}"
+        )
+    if (c.env.scene.image is None) != (c.env.scene.annotation is None):
+        raise ConfigError(
+            "env.scene.image and env.scene.annotation go together: got "
+            f"image={c.env.scene.image!r}, annotation={c.env.scene.annotation!r}"
+        )

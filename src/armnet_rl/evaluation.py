@@ -1,0 +1,178 @@
+"""Evaluation: the greedy policy from grid starts, the paper's metrics, and its Figure 4.
+
+:func:`evaluate` runs one greedy episode from each start (batched: ``batch`` starts are
+stepped together) and returns the success rate, the final error in cm, the steps, the
+synaptic operations per decision, and the *lattice limit*: moves put the view centre on a
+lattice of spacing ``step`` through the start, so the best final error of a start is the
+distance from the target to the nearest lattice point; its mean over the starts is the mean
+error that a perfect policy would reach (about 0.383 x step).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .envs import grid_starts, scenario_from
+from .scene import PanelScene
+
+__all__ = ["evaluate", "lattice_limit_cm", "select_starts", "plot_final_positions"]
+
+
+def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
+    """``n`` starts spread evenly over the grid (all of them when ``n`` is None or too big)."""
+    if n is None or n >= len(all_starts):
+        return all_starts
+    idx = np.linspace(0, len(all_starts) - 1, n).round().astype(int)
+    return all_starts[idx]
+
+
+def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px: float, px_per_cm: float) -> np.ndarray:
+    """Best reachable final distance (cm) of each start ``[N, 2]``: its lattice's nearest point."""
+    off = np.mod(np.asarray(target_px)[None, :] - starts_px, step_px)
+    off = np.minimum(off, step_px - off)
+    return np.hypot(off[:, 0], off[:, 1]) / px_per_cm
+
+
+@torch.no_grad()
+def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = None, batch: int | None = None,
+             count_activity: bool = True) -> dict:
+    """One greedy episode from each start; returns metrics and per-start arrays.
+
+    Args:
+        cfg: the run config (env, seq, model sections).
+        actor: greedy ``QValueActor`` over ``qnet``.
+        qnet: the Q-module (for its state primer and activity counter).
+        starts: ``[N, 2]`` (x, y) px; default all grid starts of the scenario.
+        batch: starts stepped together (default ``cfg.eval.batch``).
+
+    Returns a dict with ``success_rate``, ``mean_error_cm``, ``median_error_cm``,
+    ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``synops_per_decision``,
+    ``ann_macs_per_decision``, ``event_rate``, ``layers`` (per-layer event rates and synops),
+    and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``).
+    """
+    from .agent import make_train_env, scenario_overrides
+
+    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    if starts is None:
+        starts = grid_starts(scene, scenario)
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+    batch = batch or cfg.eval.batch
+    n = len(starts)
+    final_px = np.zeros((n, 2))
+    error_cm = np.zeros(n)
+    success = np.zeros(n, bool)
+    steps = np.zeros(n, np.int64)
+    was_training = actor.training
+    actor.eval()
+    counter_ctx = qnet.count_activity() if count_activity else _null()
+    with counter_ctx as counter:
+        for lo in range(0, n, batch):
+            chunk = starts[lo : lo + batch]
+            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk)
+            if hasattr(qnet, "make_tensordict_primer"):
+                env.append_transform(qnet.make_tensordict_primer())
+            td = env.reset()
+            finished = torch.zeros(len(chunk), dtype=torch.bool)
+            for _ in range(scenario.max_steps):
+                td = actor(td)
+                out, td = env.step_and_maybe_reset(td)
+                nxt = out["next"]
+                done = nxt["done"].reshape(-1)
+                new = (done & ~finished).numpy()
+                if new.any():
+                    idx = lo + np.flatnonzero(new)
+                    final_px[idx] = nxt["position_px"].numpy()[new]
+                    error_cm[idx] = nxt["distance_cm"].numpy()[new]
+                    success[idx] = nxt["success"].numpy()[new]
+                    steps[idx] = nxt["step_count"].reshape(-1).numpy()[new]
+                finished |= done
+                if finished.all():
+                    break
+            env.close()
+        activity = counter.summary() if counter is not None else None
+    actor.train(was_training)
+
+    limit = lattice_limit_cm(starts, scene.target_px, scene.cm_to_px(scenario.step_cm), scene.px_per_cm)
+    result = {
+        "success_rate": float(success.mean()),
+        "mean_error_cm": float(error_cm.mean()),
+        "median_error_cm": float(np.median(error_cm)),
+        "lattice_limit_cm": float(limit.mean()),
+        "n_starts": int(n),
+        "mean_steps": float(steps.mean()),
+        "scenario": scenario.name,
+        "step_cm": scenario.step_cm,
+        "per_start": {"start_px": starts, "final_px": final_px, "error_cm": error_cm, "success": success,
+                      "steps": steps},
+    }
+    result.update(_activity_fields(activity, qnet))
+    return result
+
+
+def _activity_fields(activity: dict | None, qnet) -> dict:
+    macs = int(qnet.net.macs_per_frame())
+    if not activity or not activity.get("decisions"):
+        # The ANN spends its MACs on every frame it sees; the fixed ANN sees one per decision.
+        return {"synops_per_decision": float(macs), "ann_macs_per_decision": float(macs), "event_rate": 1.0,
+                "layers": {}}
+    per = activity["per_decision"]
+    total = per["total"]
+    layers = {name: {"event_rate": row["event_rate"], "synops": row["synops"], "macs": row["macs"]}
+              for name, row in per.items() if name != "total"}
+    out = {
+        "synops_per_decision": float(total["synops"]),
+        # What the ANN spends for one decision: one frame (it never needs more).
+        "ann_macs_per_decision": float(macs),
+        "event_rate": float(total["event_rate"]),
+        "layers": layers,
+    }
+    frames = activity.get("per_frame", {})
+    for group in ("first", "later"):
+        row = frames.get(group, {}).get("total")
+        if row is not None and activity["frames"].get(group):
+            out[f"synops_per_{group}_frame"] = float(row["synops"])
+    return out
+
+
+class _null:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+def plot_final_positions(scene: PanelScene, result: dict, path: str | Path, title: str = "") -> None:
+    """The paper's Figure 4: the panel with each episode's final position, the target marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w, h = scene.size_px
+    scale = max(1, int(math.ceil(max(w, h) / 1600)))
+    small = scene.image[::scale, ::scale]
+    per = result["per_start"]
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w))
+    ax.imshow(small, extent=(0, w, h, 0))
+    ok = per["success"]
+    fp = per["final_px"]
+    ax.scatter(fp[ok, 0], fp[ok, 1], s=6, c="lime", edgecolors="black", linewidths=0.2, label=f"centred ({ok.sum()})")
+    if (~ok).any():
+        ax.scatter(fp[~ok, 0], fp[~ok, 1], s=8, c="red", marker="x", linewidths=0.6, label=f"not centred ({(~ok).sum()})")
+    tx, ty = scene.target_px
+    ax.scatter([tx], [ty], s=160, marker="*", c="yellow", edgecolors="black", linewidths=0.8, label="target")
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_axis_off()
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title or f"{result['success_rate']:.1%} centred, mean error {result['mean_error_cm']:.2f} cm", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)

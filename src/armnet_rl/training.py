@@ -1,0 +1,376 @@
+"""A training run: build the parts from the config, collect, learn, evaluate, checkpoint.
+
+``run(cfg, run_dir)`` is what ``python train.py`` calls. The loop is short on purpose; each
+part comes from a factory in :mod:`armnet_rl.agent`, one optimisation is ``Agent.update``.
+
+A run directory holds ``metrics.csv`` (one row per collector batch), ``checkpoints/last.pt``
+(written to a temporary file and renamed, with the replay buffer beside it), ``eval.json``
+and ``final_positions.png``. ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
+``last.pt`` with the run's saved config; on the CPU it gives the same numbers as an
+uninterrupted run, to the frame.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import shutil
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from . import agent as A
+from .config import ConfigError, validate
+from .envs import grid_starts, scenario_from
+from .evaluation import evaluate, plot_final_positions, select_starts
+
+__all__ = ["run", "RunError"]
+
+CHECKPOINT_VERSION = 1
+METRIC_FIELDS = [
+    "frames", "updates", "time_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
+    "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate",
+]
+
+
+class RunError(RuntimeError):
+    """A run that cannot go on (e.g. a resume without a checkpoint); the message says why."""
+
+
+@dataclass
+class Parts:
+    cfg: object
+    scene: object
+    env: object
+    actor: object
+    qnet: object
+    egreedy: object
+    collector: object
+    agent: A.Agent
+    exclude: list = field(default_factory=list)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def build(cfg, run_dir: Path) -> Parts:
+    """All parts of a run, from its config."""
+    seed_everything(cfg.seed)
+    scene = A.make_scene(cfg)
+    env = A.make_train_env(cfg, scene, seed=cfg.seed)
+    actor, qnet = A.make_actor(cfg, env.action_spec)
+    policy, egreedy = A.make_exploration(cfg, actor, env.action_spec)
+    collector = A.make_collector(cfg, env, policy)
+    value = A.make_value_network(cfg, qnet, env.action_spec)
+    loss, target = A.make_loss(cfg, value)
+    optim = A.make_optimizer(cfg, loss)
+    buffer = A.make_replay_buffer(cfg, run_dir)
+    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, A.Agent(cfg, loss, target, optim, buffer),
+                 A.buffer_exclude_keys(cfg, qnet))
+
+
+# ---------------------------------------------------------------------- checkpoints
+def _task(env):
+    """The numpy task inside the TorchRL env (positions, step counts, start cursor)."""
+    return env.base_env._env.task
+
+
+def _vector_env(env):
+    return env.base_env._env
+
+
+def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
+    """Write ``checkpoints/last.pt`` atomically (and the replay buffer beside it)."""
+    ckdir = run_dir / "checkpoints"
+    ckdir.mkdir(parents=True, exist_ok=True)
+    task, vec = _task(p.env), _vector_env(p.env)
+    payload = {
+        "version": CHECKPOINT_VERSION,
+        "model_kind": p.cfg.model.kind,
+        "seq": p.cfg.seq.mode,
+        "frames": frames,
+        "updates": p.agent.updates,
+        "config": OmegaConf.to_container(p.cfg, resolve=True),
+        "loss": p.agent.loss.state_dict(),
+        "optim": p.agent.optim.state_dict(),
+        "target_counter": p.agent.target.counter,
+        "egreedy": p.egreedy.state_dict(),
+        "collector": p.collector.state_dict(),
+        "carrier": p.collector._carrier.clone(),
+        "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
+                 "rng": vec.np_random.bit_generator.state},
+        "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+        "buffer_dir": None,
+    }
+    if p.cfg.train.checkpoint_buffer:
+        name = f"buffer-{frames}"
+        tmp = ckdir / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        p.agent.buffer.dumps(tmp)
+        shutil.rmtree(ckdir / name, ignore_errors=True)
+        os.replace(tmp, ckdir / name)
+        payload["buffer_dir"] = name
+    tmp = ckdir / ".last.pt.tmp"
+    with open(tmp, "wb") as f:
+        torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, ckdir / "last.pt")
+    # Older buffers go only once last.pt points past them.
+    for old in ckdir.glob("buffer-*"):
+        if old.name != payload["buffer_dir"]:
+            shutil.rmtree(old, ignore_errors=True)
+    return ckdir / "last.pt"
+
+
+def load_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise RunError(f"cannot resume: no checkpoint at {str(path)!r}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: say so in one line
+        raise RunError(f"cannot resume: {str(path)!r} is not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("version") != CHECKPOINT_VERSION:
+        raise RunError(f"cannot resume: {str(path)!r} is not an armnet_rl checkpoint of version {CHECKPOINT_VERSION}")
+    return payload
+
+
+def restore(p: Parts, payload: dict, run_dir: Path) -> int:
+    """Put a run back where ``payload`` was saved; returns the frames collected so far."""
+    if payload["model_kind"] != p.cfg.model.kind or payload["seq"] != p.cfg.seq.mode:
+        raise RunError(
+            f"checkpoint is of model={payload['model_kind']} seq={payload['seq']}, "
+            f"the config asks for model={p.cfg.model.kind} seq={p.cfg.seq.mode}"
+        )
+    p.agent.loss.load_state_dict(payload["loss"])
+    p.agent.optim.load_state_dict(payload["optim"])
+    p.agent.target.counter = payload["target_counter"]
+    p.agent.updates = payload["updates"]
+    p.egreedy.load_state_dict(payload["egreedy"])
+    p.collector.load_state_dict(payload["collector"])
+    p.collector._carrier = payload["carrier"]
+    task, vec = _task(p.env), _vector_env(p.env)
+    t = payload["task"]
+    task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
+    vec.np_random.bit_generator.state = t["rng"]
+    if payload["buffer_dir"]:
+        p.agent.buffer.loads(run_dir / "checkpoints" / payload["buffer_dir"])
+    r = payload["rng"]
+    torch.set_rng_state(r["torch"])
+    np.random.set_state(r["numpy"])
+    random.setstate(r["python"])
+    return payload["frames"]
+
+
+# ---------------------------------------------------------------------- metrics
+class Metrics:
+    """``metrics.csv`` (one row per collector batch) and, optionally, TorchRL's TensorBoard logger."""
+
+    def __init__(self, cfg, run_dir: Path, resume_frames: int | None):
+        self.path = run_dir / "metrics.csv"
+        self.enabled = cfg.logger != "none"
+        self.tb = None
+        if cfg.logger == "tensorboard":
+            from torchrl.record.loggers import get_logger
+
+            try:
+                self.tb = get_logger("tensorboard", logger_name=str(run_dir), experiment_name="tb")
+            except ImportError:
+                raise ConfigError("logger=tensorboard needs the tensorboard package: pip install tensorboard") from None
+        if not self.enabled:
+            return
+        rows = []
+        if resume_frames is not None and self.path.is_file():
+            # Rows written after the checkpoint by the interrupted run are dropped: they are redone.
+            with open(self.path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(float(r["frames"])) <= resume_frames]
+        with open(self.path, "w", newline="") as f:
+            w = csv.DictWriter(f, METRIC_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+
+    def log(self, row: dict) -> None:
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "frames" and v is not None and v == v:
+                    self.tb.log_scalar(k, float(v), step=int(row["frames"]))
+        if self.enabled:
+            with open(self.path, "a", newline="") as f:
+                csv.DictWriter(f, METRIC_FIELDS).writerow({k: _fmt(row.get(k)) for k in METRIC_FIELDS})
+
+
+def _fmt(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return v
+
+
+def batch_metrics(data) -> dict:
+    """Episode statistics of the episodes that ended in a collected batch, and the mean max-Q."""
+    nxt = data["next"]
+    done = nxt["done"].reshape(-1)
+    row = {"episodes": int(done.sum())}
+    if "action_value" in data.keys():
+        row["mean_q"] = float(data["action_value"].max(-1).values.mean())
+    if done.any():
+        row["episode_return"] = float(nxt["episode_reward"].reshape(-1)[done].mean())
+        row["train_success_rate"] = float(nxt["success"].reshape(-1)[done].float().mean())
+        row["train_final_distance_cm"] = float(nxt["distance_cm"].reshape(-1)[done].mean())
+    return row
+
+
+# ---------------------------------------------------------------------- the run
+class _Stop:
+    """SIGINT/SIGTERM ask the loop to stop at the end of the current batch."""
+
+    def __init__(self):
+        self.signal = None
+
+    def __call__(self, signum, frame):
+        self.signal = signum
+
+    def install(self):
+        self._old = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def uninstall(self):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def run(cfg, run_dir: str | Path) -> dict:
+    """Train as ``cfg`` says, writing into ``run_dir``; returns the final evaluation (or {} if stopped)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    payload = None
+    if cfg.resume:
+        payload = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+        # The run goes on with the config it was started with.
+        cfg = OmegaConf.merge(cfg, payload["config"])
+        cfg.resume = True
+    validate(cfg)
+    p = build(cfg, run_dir)
+    frames = restore(p, payload, run_dir) if payload else 0
+    if payload:
+        print(f"resuming {run_dir} at frame {frames}", file=sys.stderr)
+    metrics = Metrics(cfg, run_dir, frames if payload else None)
+    budget = cfg.train.frames
+    n_updates = A.updates_per_batch(cfg)
+    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
+    grid = grid_starts(p.scene, scenario)
+    periodic_starts = select_starts(grid, cfg.eval.periodic_starts)
+    next_eval = _next_multiple(frames, cfg.eval.every_frames)
+    next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
+    stop = _Stop()
+    stop.install()
+    pbar = _progress(cfg, budget, frames)
+    t0 = time.perf_counter()
+    last = {}
+    try:
+        it = iter(p.collector)
+        while frames < budget and stop.signal is None:
+            data = next(it)
+            n = data.numel()
+            frames += n
+            p.egreedy.step(n)
+            p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+            row = {"frames": frames, "epsilon": float(p.egreedy.eps)}
+            row.update(batch_metrics(data))
+            if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
+                row["beta"] = p.agent.anneal_beta(frames)
+                losses = [p.agent.update()["loss"] for _ in range(n_updates)]
+                row["loss"] = float(np.mean(losses))
+                if not np.isfinite(row.get("mean_q", 0.0)):
+                    raise FloatingPointError(f"non-finite Q-values at frame {frames}")
+            row["updates"] = p.agent.updates
+            row["time_s"] = time.perf_counter() - t0
+            if cfg.eval.every_frames and frames >= next_eval:
+                next_eval = _next_multiple(frames, cfg.eval.every_frames)
+                res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
+                           event_rate=res["event_rate"])
+                last = res
+            metrics.log(row)
+            if frames >= next_ckpt or frames >= budget or stop.signal is not None:
+                next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
+                save_checkpoint(p, run_dir, frames)
+            if pbar is not None:
+                pbar.update(n)
+                pbar.set_postfix(eps=f"{p.egreedy.eps.item():.2f}",
+                                 success=f"{last.get('success_rate', float('nan')):.2f}", refresh=False)
+    finally:
+        stop.uninstall()
+        if pbar is not None:
+            pbar.close()
+        p.collector.shutdown()
+    if stop.signal is not None:
+        name = signal.Signals(stop.signal).name
+        print(f"stopped by {name} at frame {frames}; checkpoint written. Resume with: "
+              f"python train.py resume=true hydra.run.dir={run_dir}", file=sys.stderr)
+        return {}
+    return finish(cfg, p, run_dir, frames, time.perf_counter() - t0)
+
+
+def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> dict:
+    """The final evaluation over the grid: ``eval.json`` and ``final_positions.png``."""
+    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
+    starts = select_starts(grid_starts(p.scene, scenario), cfg.eval.starts)
+    t0 = time.perf_counter()
+    res = evaluate(cfg, p.actor, p.qnet, p.scene, starts)
+    summary = eval_summary(cfg, res, frames)
+    summary["train_time_s"] = round(train_time_s, 2)
+    summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
+    write_json(run_dir / "eval.json", summary)
+    plot_final_positions(p.scene, res, run_dir / "final_positions.png",
+                         title=f"{cfg.model.kind} / {cfg.seq.mode} / {scenario.name}: {res['success_rate']:.1%} centred, "
+                               f"mean error {res['mean_error_cm']:.2f} cm (limit {res['lattice_limit_cm']:.2f})")
+    return summary
+
+
+def eval_summary(cfg, res: dict, frames: int) -> dict:
+    out = {k: v for k, v in res.items() if k != "per_start"}
+    out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
+               threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
+               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}")
+    return out
+
+
+def write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    tmp.replace(path)
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _next_multiple(frames: int, every: int) -> int:
+    if not every:
+        return 1 << 62
+    return (frames // every + 1) * every
+
+
+def _progress(cfg, total: int, start: int):
+    if not cfg.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, unit="frame", dynamic_ncols=True, desc=f"{cfg.model.kind}/{cfg.seq.mode}")

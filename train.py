@@ -1,0 +1,41 @@
+"""Train ArmNet with DQN on the panel-centring task.
+
+    python train.py                                  # far view, sigma-delta, fixed 5 frames
+    python train.py model=ann seq=variable env=close train.frames=20000
+    python train.py -m model=ann,sigma_delta seq=fixed,variable seed=0,1
+    python train.py resume=true hydra.run.dir=outputs/<run>
+
+The configuration schema is ``armnet_rl/config.py``; the groups are under ``conf/``.
+Bad configuration values exit with code 2 and one line on stderr.
+"""
+from __future__ import annotations
+
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+
+from armnet_rl.cli import exit_on_user_error
+from armnet_rl.config import register
+
+register()
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def main(cfg) -> None:
+    from armnet_rl.training import run
+
+    with exit_on_user_error():
+        summary = run(cfg, HydraConfig.get().runtime.output_dir)
+    if summary:
+        print(
+            f"{summary['model']}/{summary['seq']}/{summary['env']}: {summary['success_rate']:.1%} of "
+            f"{summary['n_starts']} starts centred, mean error {summary['mean_error_cm']:.2f} cm "
+            f"(lattice limit {summary['lattice_limit_cm']:.2f} cm), "
+            f"{summary['synops_per_decision']:.3g} synops/decision vs {summary['ann_macs_per_decision']:.3g} ANN MACs"
+        )
+
+
+if __name__ == "__main__":
+    with exit_on_user_error(hydra_errors=True):
+        main()
