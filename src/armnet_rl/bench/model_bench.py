@@ -1,6 +1,7 @@
 """``python -m armnet_rl.bench model``: cost of ArmNet's decisions, ANN vs sigma-delta.
 
 Figures (one JSON object):
+  threads, load_average_1min   torch's intra-op threads; the machine's load when the run started
   latency_ms        per decision at batch 1 through the TensorDict module (``module``) and the bare
                     network (``net``): ``ann`` (one frame), ``sd_fixed`` (5 frames from a zero state),
                     ``sd_variable`` (one frame, state from the TensorDict); median over ``--repeats``
@@ -19,6 +20,7 @@ layers' on the weights too, so a trained network's figures will differ.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -129,6 +131,7 @@ def main(argv: list[str]) -> dict:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--max-len", type=int, default=5, help="variable mode: reset after this many frames (0: never)")
     parser.add_argument("--in-channels", type=int, choices=(1, 3), default=3)
+    parser.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     parser.add_argument("--weights", default=None, help="an ArmNet state_dict (torch.save) to load instead of random weights")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.train_repeats < 1 or args.episodes < 1 or args.steps < 5:
@@ -137,6 +140,8 @@ def main(argv: list[str]) -> dict:
     max_len = args.max_len or None
     C = args.in_channels
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     reference = make_qnet("ann", "variable", in_channels=C)
     if args.weights:
@@ -149,7 +154,8 @@ def main(argv: list[str]) -> dict:
         return qnet
 
     frames = _moving_frames(args.scene, max(args.episodes, 32), args.steps, args.step_cm, C, seed=0)
-    out: dict = {"threads": torch.get_num_threads(), "threshold": args.threshold, "scene": args.scene, "step_cm": args.step_cm}
+    # Timings on a shared machine mean little under load: record the load next to them.
+    out: dict = {"threads": torch.get_num_threads(), "load_average_1min": round(os.getloadavg()[0], 2), "threshold": args.threshold, "scene": args.scene, "step_cm": args.step_cm}
 
     # ----- latency at batch 1 ----------------------------------------------------------------
     qnets = {"ann": build("ann", "variable"), "sd_fixed": build("sigma_delta", "fixed"), "sd_variable": build("sigma_delta", "variable")}
