@@ -131,7 +131,9 @@ def main(argv: list[str]) -> dict:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--max-len", type=int, default=5, help="variable mode: reset after this many frames (0: never)")
     parser.add_argument("--in-channels", type=int, choices=(1, 3), default=3)
-    parser.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    # One thread by default: batch-1 acting gains nothing from more, and on a shared 2-core
+    # machine torch's spinning worker threads turn any other load into 10-100x slower timings.
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (0: torch's default)")
     parser.add_argument("--weights", default=None, help="an ArmNet state_dict (torch.save) to load instead of random weights")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.train_repeats < 1 or args.episodes < 1 or args.steps < 5:
