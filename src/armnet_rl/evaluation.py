@@ -67,6 +67,8 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     steps = np.zeros(n, np.int64)
     was_training = actor.training
     actor.eval()
+    # The ANN spends all its MACs on every frame: there is nothing to count.
+    count_activity = count_activity and qnet.net.kind == "sigma_delta"
     counter_ctx = qnet.count_activity() if count_activity else _null()
     with counter_ctx as counter:
         for lo in range(0, n, batch):

@@ -101,6 +101,7 @@ def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
         "frames": frames,
         "updates": p.agent.updates,
         "config": OmegaConf.to_container(p.cfg, resolve=True),
+        "model": p.qnet.net.state_dict(),
         "loss": p.agent.loss.state_dict(),
         "optim": p.agent.optim.state_dict(),
         "target_counter": p.agent.target.counter,
@@ -249,8 +250,12 @@ class _Stop:
             signal.signal(s, h)
 
 
-def run(cfg, run_dir: str | Path) -> dict:
-    """Train as ``cfg`` says, writing into ``run_dir``; returns the final evaluation (or {} if stopped)."""
+def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
+    """Train as ``cfg`` says, writing into ``run_dir``; returns the final evaluation (or {} if stopped).
+
+    ``interrupt_at``: behave as if SIGTERM arrived once that many frames are collected
+    (checkpoint, then return {}), for testing that a resume continues exactly.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     payload = None
@@ -302,6 +307,8 @@ def run(cfg, run_dir: str | Path) -> dict:
                            event_rate=res["event_rate"])
                 last = res
             metrics.log(row)
+            if interrupt_at is not None and frames >= interrupt_at:
+                stop.signal = signal.SIGTERM
             if frames >= next_ckpt or frames >= budget or stop.signal is not None:
                 next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
                 save_checkpoint(p, run_dir, frames)

@@ -1,0 +1,79 @@
+"""Load a trained run and evaluate it again (the engine of ``evaluate.py``)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from .config import Config, ConfigError, validate
+from .training import RunError, eval_summary, load_checkpoint, write_json
+
+GROUPS = {"env": ("env.scenario", ("far", "close")), "seq": ("seq.mode", ("fixed", "variable"))}
+
+
+def parse_args(argv: list[str]) -> tuple[Path, list[str]]:
+    """``run=PATH`` plus overrides; ``env=``/``seq=`` pick the group as in ``train.py``."""
+    run, dotlist = None, []
+    for arg in argv:
+        if "=" not in arg:
+            raise ConfigError(f"argument {arg!r} is not valid: expected key=value (run=PATH, env=far|close, seq=fixed|variable)")
+        key, value = arg.split("=", 1)
+        if key == "run":
+            run = Path(value)
+        elif key in GROUPS:
+            target, options = GROUPS[key]
+            if value not in options:
+                raise ConfigError(f"{key}={value!r} is not valid: expected one of {', '.join(options)}")
+            dotlist.append(f"{target}={value}")
+        elif key == "model":
+            raise ConfigError("model= cannot change: a run is evaluated with the model kind it was trained as")
+        else:
+            dotlist.append(arg)
+    if run is None:
+        raise ConfigError("missing run=PATH: the run directory to evaluate")
+    return run, dotlist
+
+
+def load_run(run: Path, dotlist: list[str] | None = None):
+    """The run's config (with overrides) and its checkpoint."""
+    if not run.is_dir():
+        raise RunError(f"run={str(run)!r} is not a directory")
+    ckpt = run / "checkpoints" / "last.pt"
+    if not ckpt.is_file():
+        raise RunError(f"run={str(run)!r} is not a run directory: it has no checkpoints/last.pt")
+    payload = load_checkpoint(ckpt)
+    cfg = OmegaConf.merge(OmegaConf.structured(Config), payload["config"])
+    if dotlist:
+        try:
+            cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
+        except Exception as exc:
+            raise ConfigError(f"override {dotlist} is not valid: {str(exc).splitlines()[0]}") from None
+    validate(cfg)
+    return cfg, payload
+
+
+def reevaluate(argv: list[str]) -> dict:
+    import torch
+
+    from . import agent as A
+    from .evaluation import evaluate, select_starts
+    from .envs import grid_starts, scenario_from
+
+    run, dotlist = parse_args(argv)
+    cfg, payload = load_run(run, dotlist)
+    scene = A.make_scene(cfg)
+    probe = A.make_train_env(cfg, scene, num_envs=1)
+    actor, qnet = A.make_actor(cfg, probe.action_spec)
+    probe.close()
+    try:
+        qnet.net.load_state_dict(payload["model"])
+    except (RuntimeError, KeyError) as exc:
+        raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {str(exc).splitlines()[0]}") from None
+    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
+    starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
+    with torch.no_grad():
+        res = evaluate(cfg, actor, qnet, scene, starts)
+    summary = eval_summary(cfg, res, payload["frames"])
+    summary["run"] = str(run)
+    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}.json", summary)
+    return summary

@@ -1,0 +1,85 @@
+"""Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.summary DIR``.
+
+Every job directory under DIR (one with Hydra's ``.hydra/``) is a row; a job without an
+``eval.json`` is marked ``failed`` (or ``running``) so a grid never hides a lost job.
+Writes ``summary.csv`` and ``summary.md`` into DIR and prints the Markdown table.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import yaml
+
+COLUMNS = ["job", "status", "model", "seq", "env", "seed", "frames", "n_starts", "success_rate", "mean_error_cm",
+           "lattice_limit_cm", "median_error_cm", "mean_steps", "synops_per_decision", "ann_macs_per_decision",
+           "event_rate", "train_time_s"]
+
+
+def _job_row(job: Path, root: Path) -> dict:
+    row = {"job": str(job.relative_to(root)) or "."}
+    overrides = job / ".hydra" / "config.yaml"
+    if overrides.is_file():
+        cfg = yaml.safe_load(overrides.read_text()) or {}
+        row.update(model=cfg.get("model", {}).get("kind"), seq=cfg.get("seq", {}).get("mode"),
+                   env=cfg.get("env", {}).get("scenario"), seed=cfg.get("seed"))
+    ev = job / "eval.json"
+    if ev.is_file():
+        data = json.loads(ev.read_text())
+        row.update({k: data.get(k) for k in COLUMNS if k in data})
+        row["status"] = "ok"
+    else:
+        row["status"] = "running" if (job / "checkpoints" / ".last.pt.tmp").exists() else "failed"
+    return row
+
+
+def collect(root: Path) -> list[dict]:
+    """One row per job directory under ``root``, sorted by path."""
+    jobs = sorted({p.parent.parent for p in root.rglob(".hydra/config.yaml")} | {p.parent for p in root.rglob("eval.json")})
+    return [_job_row(j, root) for j in jobs]
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) >= 1000 else f"{v:.4f}".rstrip("0").rstrip(".")
+    return str(v)
+
+
+def to_markdown(rows: list[dict]) -> str:
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m armnet_rl.summary DIR (a multirun or run directory)", file=sys.stderr)
+        return 2
+    root = Path(argv[0])
+    if not root.is_dir():
+        print(f"error: {str(root)!r} is not a directory", file=sys.stderr)
+        return 2
+    rows = collect(root)
+    if not rows:
+        print(f"error: {str(root)!r} holds no runs (no .hydra/config.yaml or eval.json below it)", file=sys.stderr)
+        return 2
+    with open(root / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    md = to_markdown(rows)
+    (root / "summary.md").write_text(md)
+    print(md, end="")
+    failed = sum(r["status"] == "failed" for r in rows)
+    if failed:
+        print(f"{failed} of {len(rows)} jobs failed", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

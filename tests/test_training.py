@@ -1,0 +1,173 @@
+"""The DQN pipeline: every model x seq trains, writes its files, resumes exactly, learns."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+from hydra import compose, initialize_config_dir
+
+from armnet_rl.config import register
+from armnet_rl.scene import builtin_panel
+
+ROOT = Path(__file__).resolve().parents[1]
+register()
+
+# A small run: the built-in panel at 20 px/cm saved as a user photo, few envs, few frames.
+SMALL = [
+    "env.num_envs=8", "collector.frames_per_batch=80", "collector.init_random_frames=80",
+    "optim.frames_per_update=20", "eval.starts=24", "eval.every_frames=160", "eval.periodic_starts=8",
+    "eval.batch=24", "train.checkpoint_every_frames=160", "progress=false", "buffer.batch_size=16",
+]
+
+
+@pytest.fixture(scope="module")
+def photo(tmp_path_factory):
+    """The built-in panel at 1/5 scale written as a photo + annotation (also tests that path)."""
+    d = tmp_path_factory.mktemp("photo")
+    scene = builtin_panel(width_px=1360, height_px=1080, px_per_cm=20.0, pad_px=400)
+    cv2.imwrite(str(d / "panel.png"), cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR))
+    (d / "panel.yaml").write_text(yaml.safe_dump(
+        {"target_px": list(scene.target_px), "px_per_cm": 20.0, "pad_px": 400}))
+    return [f"env.scene.image={d / 'panel.png'}", f"env.scene.annotation={d / 'panel.yaml'}"]
+
+
+def make_cfg(*overrides):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def run_cfg(cfg, run_dir, **kw):
+    from armnet_rl.training import run
+
+    return run(cfg, run_dir, **kw)
+
+
+@pytest.mark.parametrize("model", ["ann", "sigma_delta"])
+@pytest.mark.parametrize("seq", ["fixed", "variable"])
+def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, seq):
+    cfg = make_cfg(f"model={model}", f"seq={seq}", "train.frames=320", *SMALL, *photo)
+    summary = run_cfg(cfg, tmp_path)
+    for name in ("metrics.csv", "eval.json", "final_positions.png", "checkpoints/last.pt"):
+        assert (tmp_path / name).is_file(), name
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    for key in ("success_rate", "mean_error_cm", "median_error_cm", "n_starts", "mean_steps", "synops_per_decision",
+                "ann_macs_per_decision", "layers", "model", "seq", "env", "frames", "lattice_limit_cm"):
+        assert key in ev, key
+    assert ev["n_starts"] == 24 and ev["frames"] == 320 and (ev["model"], ev["seq"]) == (model, seq)
+    assert ev["ann_macs_per_decision"] == 1_612_120
+    if model == "sigma_delta":
+        assert set(ev["layers"]) >= {"conv1", "conv2", "conv3", "dense1"} and 0 < ev["event_rate"] < 1
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert {"loss", "mean_q", "epsilon", "episode_return", "success_rate", "event_rate"} <= set(header)
+    assert len(rows) == 1 + 4  # one row per batch of 80 frames
+    last = dict(zip(header, rows[-1].split(",")))
+    # Learning starts once the 80 random frames are in: 4 batches x (80 / 20) updates.
+    assert float(last["loss"]) > 0 and int(last["updates"]) == 4 * 4
+    ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+    assert ck["frames"] == 320 and ck["model_kind"] == model and not list((tmp_path / "checkpoints").glob(".*tmp"))
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo):
+    overrides = ["model=sigma_delta", "seq=variable", "train.frames=480", *SMALL, *photo]
+    full = run_cfg(make_cfg(*overrides), tmp_path / "full")
+    assert run_cfg(make_cfg(*overrides), tmp_path / "cut", interrupt_at=240) == {}
+    assert torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=False)["frames"] == 240
+    resumed = run_cfg(make_cfg(*overrides, "resume=true"), tmp_path / "cut")
+    for key in ("success_rate", "mean_error_cm", "synops_per_decision", "mean_steps"):
+        assert resumed[key] == full[key], key
+    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # The metrics of the resumed run are those of the full run, row for row (time aside).
+    def table(p):
+        lines = (p / "metrics.csv").read_text().splitlines()
+        return [",".join(c for i, c in enumerate(l.split(",")) if i != 2) for l in lines]
+    assert table(tmp_path / "full") == table(tmp_path / "cut")
+
+
+def test_variable_mode_targets_use_the_state_the_policy_had(photo):
+    """The learner re-runs the network on stored windows; its Q must equal what the policy
+    computed step by step with its carried state (threshold 0.5, so the state matters), and
+    the target's next Q must equal the policy's Q at the next step."""
+    from armnet_rl import agent as A
+    from armnet_rl.training import build
+
+    cfg = make_cfg("model=sigma_delta", "seq=variable", "seq.max_len=3", "train.frames=320", *SMALL, *photo)
+    p = build(cfg, Path("/tmp"))
+    env = A.make_train_env(cfg, p.scene, num_envs=4, seed=1)
+    env.append_transform(p.qnet.make_tensordict_primer())
+    with torch.no_grad():
+        data = env.rollout(12, p.actor, break_when_any_done=False)
+        window = A.WindowQNet(p.qnet)
+        q_now = window(data.select("frames", "step_count").clone())["action_value"]
+        q_next = window(data["next"].select("frames", "step_count").clone())["action_value"]
+    assert torch.allclose(q_now, data["action_value"], atol=1e-5)
+    cont = ~data["next", "done"].squeeze(-1)[:, :-1]
+    assert torch.allclose(q_next[:, :-1][cont], data["action_value"][:, 1:][cont], atol=1e-5)
+    # Sanity: the state matters here (a one-frame re-run would differ), so the test can fail.
+    fresh = p.qnet.q_sequence(data["observation"].unsqueeze(-4), torch.ones(*data.batch_size, 1, dtype=torch.bool))
+    assert not torch.allclose(fresh[..., -1, :], data["action_value"], atol=1e-3)
+
+
+def test_hard_update_period_is_what_the_config_says(photo):
+    from armnet_rl.training import build
+
+    cfg = make_cfg("model=ann", "loss.target_update_period=5", "train.frames=320", *SMALL, *photo)
+    p = build(cfg, Path("/tmp"))
+    copies = []
+    for i in range(1, 16):
+        p.agent.target.step()
+        if p.agent.target.counter == 0:
+            copies.append(i)
+    assert copies == [5, 10, 15]
+
+
+def _cli(*args, timeout=300):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["model=spiking"], "model"),
+        (["train.frames=abc"], "train.frames"),
+        (["train.frames=0"], "train.frames=0"),
+        (["optim.lr=-1"], "optim.lr=-1"),
+        (["env.scenario=middle"], "env.scenario='middle'"),
+        (["trian.frames=10"], "trian"),
+    ],
+)
+def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):
+    r = _cli("train.py", *args, f"hydra.run.dir={tmp_path}/run")
+    assert r.returncode == 2, r.stderr
+    assert match in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_resume_without_checkpoint_exits_2(tmp_path):
+    r = _cli("train.py", "resume=true", f"hydra.run.dir={tmp_path}/empty")
+    assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo):
+    run = tmp_path / "run"
+    r = _cli("train.py", "model=sigma_delta", "seq=fixed", "train.frames=160", *SMALL, *photo, f"hydra.run.dir={run}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (run / ".hydra" / "config.yaml").is_file() and (run / "eval.json").is_file()
+    r = _cli("evaluate.py", f"run={run}", "seq=variable", "eval.starts=12")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "centred" in r.stdout and (run / "eval_far_variable.json").is_file()
+    ev = json.loads((run / "eval_far_variable.json").read_text())
+    assert ev["seq"] == "variable" and ev["n_starts"] == 12
+    r = _cli("evaluate.py", f"run={tmp_path}")
+    assert r.returncode == 2 and "not a run directory" in r.stderr
