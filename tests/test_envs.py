@@ -61,11 +61,11 @@ def test_success_terminates_with_final_reward(small_scene):
     env = _env_at(small_scene, (4.0, 0.0))  # one step right of the target
     _, r, term, trunc, info = env.step(LEFT)
     assert term and not trunc and info["success"] and info["distance_cm"] < 1e-9
-    assert r == pytest.approx(1.0)  # distance 0: the final reward adds nothing
-    env = _env_at(small_scene, (6.5, 0.0), success_radius_cm=3.0)
+    assert r == pytest.approx(1.0 + 5.0)  # distance 0: the whole bonus
+    env = _env_at(small_scene, (6.5, 0.0), success_radius_cm=3.0, final_reward_scale=2.0)
     _, r, term, _, info = env.step(LEFT)
     assert term and info["success"] and info["distance_cm"] == pytest.approx(2.5)
-    assert r == pytest.approx(1.0 - 2.5 / 4.0)  # -scale * d / step
+    assert r == pytest.approx(1.0 + 2.0 * (1 - 2.5 / 3.0))  # scale * (1 - d / radius)
 
 
 def test_leaving_the_panel_terminates_without_success(small_scene):
@@ -73,8 +73,7 @@ def test_leaving_the_panel_terminates_without_success(small_scene):
     env.reset(options={"start_px": (2.0, 500.0)})
     _, r, term, trunc, info = env.step(LEFT)
     assert term and not trunc and not info["success"]
-    d_steps = info["distance_cm"] / 4.0
-    assert r == pytest.approx(-1.0 - d_steps)
+    assert r == pytest.approx(-1.0 + 5.0 * (1 - info["distance_cm"] / 3.0)) and r < -1.0
 
 
 def test_step_limit_truncates(small_scene):
@@ -141,9 +140,12 @@ def test_torchrl_env_specs_and_rollout(small_scene, seq):
         # At reset the first frame is repeated into all five slots.
         first = td[:, 0]["observation"]
         assert (first == first[:, -1:]).all()
-        # Later, the newest frame is last and the stack shifts by one per step.
-        assert torch.equal(td[:, 1]["observation"][:, :-1], td[:, 0]["next", "observation"][:, :-1])
-        assert torch.equal(td[:, 0]["next", "observation"][:, -1], td[:, 1]["observation"][:, -1]) or td[:, 0]["next", "done"].any()
+        # The stack shifts by one per step, the newest frame last (episodes that go on).
+        going = ~td["next", "done"].squeeze(-1)
+        now, nxt = td["observation"][going], td["next", "observation"][going]
+        assert going.sum() > 10
+        assert torch.equal(nxt[:, :-1], now[:, 1:])
+        assert not torch.equal(nxt[:, -1], now[:, -1])
     else:
         assert obs.shape == (3, 30, 3, 40, 40)
         assert td[:, 0]["is_init"].all()
@@ -158,7 +160,7 @@ def test_torchrl_env_specs_and_rollout(small_scene, seq):
         (dict(step_cm=-2.0), "step_cm must be a number > 0"),
         (dict(view_cm=45.0), "does not fit the padded scene"),
         (dict(max_steps=0), "max_steps must be an integer >= 1"),
-        (dict(start="corner"), "start must be 'random' or 'grid'"),
+        (dict(start="corner"), "start must be 'random', 'grid' or an array"),
         (dict(spin=3), "unknown scenario fields"),
     ],
 )

@@ -66,7 +66,11 @@ class Scenario:
         grid_shape: ``(nx, ny)`` of the evaluation grid when no spacing is given. Close:
             (78, 64) = the paper's 4992 starts (the paper gives only the count; 78 x 64 is the
             near-square grid with it, about 0.87 x 0.84 cm on the built-in panel).
-        final_reward_scale: weight of the final reward, ``-scale * final distance / step``.
+        final_reward_scale: weight of the final reward ``scale * (1 - d_final / success_radius)``:
+            ``+scale`` for ending on the target, 0 at the success radius, negative and
+            proportional to the distance beyond it. A bonus of this size (default 5, five
+            moves' worth) is what makes entering the radius clearly better than circling
+            just outside it, which the +1/-1 move rewards alone pay almost as well.
     """
 
     name: str
@@ -77,7 +81,7 @@ class Scenario:
     max_steps: int
     grid_spacing_cm: float | None = 1.0
     grid_shape: tuple[int, int] | None = None
-    final_reward_scale: float = 1.0
+    final_reward_scale: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale"):
@@ -144,8 +148,9 @@ class PanelTask:
 
     Rewards (as the paper): +1 for a move that brings ``p`` closer to the target, -1
     otherwise; at the end of an episode (any end) a final reward
-    ``-final_reward_scale * d_final / step`` is added (``d_final`` the final distance, so
-    the final reward is the distance in steps, negated).
+    ``final_reward_scale * (1 - d_final / success_radius)`` is added (``d_final`` the final
+    distance): positive inside the success radius, negative and growing with the distance
+    outside it.
     """
 
     def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random"):
@@ -228,7 +233,7 @@ class PanelTask:
         terminated = success | ~self.on_panel(self.positions)
         truncated = ~terminated & (self.steps >= self.scenario.max_steps)
         ended = terminated | truncated
-        reward[ended] -= self.scenario.final_reward_scale * after[ended] / self.step_px
+        reward[ended] += self.scenario.final_reward_scale * (1.0 - after[ended] / self.radius_px)
         return reward, terminated, truncated
 
 
