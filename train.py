@@ -14,6 +14,7 @@ import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 
 from armnet_rl.cli import exit_on_user_error
 from armnet_rl.config import register
@@ -25,8 +26,10 @@ register()
 def main(cfg) -> None:
     from armnet_rl.training import run
 
-    with exit_on_user_error():
-        summary = run(cfg, HydraConfig.get().runtime.output_dir)
+    hc = HydraConfig.get()
+    job_dir = hc.runtime.output_dir if hc.mode == RunMode.MULTIRUN else None
+    with exit_on_user_error(job_dir=job_dir):
+        summary = run(cfg, hc.runtime.output_dir)
     if summary:
         print(
             f"{summary['model']}/{summary['seq']}/{summary['env']}: {summary['success_rate']:.1%} of "

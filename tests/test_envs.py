@@ -73,7 +73,7 @@ def test_leaving_the_panel_terminates_without_success(small_scene):
     env.reset(options={"start_px": (2.0, 500.0)})
     _, r, term, trunc, info = env.step(LEFT)
     assert term and not trunc and not info["success"]
-    assert r == pytest.approx(-1.0 + 5.0 * (1 - info["distance_cm"] / 3.0)) and r < -1.0
+    assert info["distance_cm"] > 6.0 and r == pytest.approx(-1.0 - 5.0)  # the penalty is bounded
 
 
 def test_step_limit_truncates(small_scene):

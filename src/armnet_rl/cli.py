@@ -12,12 +12,18 @@ USER_ERRORS = (ValueError, FileNotFoundError, RuntimeError)
 EXIT_USAGE = 2
 
 
+class JobFailed(Exception):
+    """A multirun job stopped by a user error; Hydra records it and runs the other jobs."""
+
+
 @contextlib.contextmanager
-def exit_on_user_error(hydra_errors: bool = False):
+def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
     """Turn user errors into ``error: <message>`` and exit code 2.
 
     With ``hydra_errors``, Hydra's own failures (unknown group option, wrong type, unknown
     key), which Hydra reports itself and ends with exit code 1, end with code 2 as well.
+    With ``job_dir`` (a multirun job), the error is written to ``job_dir/FAILED`` and raised
+    as :class:`JobFailed` instead of exiting, so that the sweep goes on with the other jobs.
     """
     from omegaconf.errors import OmegaConfBaseException
 
@@ -30,12 +36,15 @@ def exit_on_user_error(hydra_errors: bool = False):
         if hydra_errors and exc.code == 1:
             sys.exit(EXIT_USAGE)
         raise
-    except (ConfigError, RunError, FileNotFoundError, OmegaConfBaseException) as exc:
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
-        sys.exit(EXIT_USAGE)
-    except ValueError as exc:
-        # Scene, camera and env checks raise ValueError with a one-line message.
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
+    except (ConfigError, RunError, FileNotFoundError, OmegaConfBaseException, ValueError, FloatingPointError) as exc:
+        # Scene, camera and env checks raise ValueError with a one-line message too.
+        message = _one_line(exc)
+        print(f"error: {message}", file=sys.stderr)
+        if job_dir is not None:
+            from pathlib import Path
+
+            (Path(job_dir) / "FAILED").write_text(message + "\n")
+            raise JobFailed(message) from None
         sys.exit(EXIT_USAGE)
 
 

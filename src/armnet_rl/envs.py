@@ -66,9 +66,10 @@ class Scenario:
         grid_shape: ``(nx, ny)`` of the evaluation grid when no spacing is given. Close:
             (78, 64) = the paper's 4992 starts (the paper gives only the count; 78 x 64 is the
             near-square grid with it, about 0.87 x 0.84 cm on the built-in panel).
-        final_reward_scale: weight of the final reward ``scale * (1 - d_final / success_radius)``:
+        final_reward_scale: weight of the final reward ``scale * clip(1 - d_final / radius, -1, 1)``:
             ``+scale`` for ending on the target, 0 at the success radius, negative and
-            proportional to the distance beyond it. A bonus of this size (default 5, five
+            proportional to the distance beyond it, down to ``-scale`` at twice the radius
+            (bounded, so that one far failure does not swamp the Q-targets). A bonus of this size (default 5, five
             moves' worth) is what makes entering the radius clearly better than circling
             just outside it, which the +1/-1 move rewards alone pay almost as well.
     """
@@ -148,9 +149,9 @@ class PanelTask:
 
     Rewards (as the paper): +1 for a move that brings ``p`` closer to the target, -1
     otherwise; at the end of an episode (any end) a final reward
-    ``final_reward_scale * (1 - d_final / success_radius)`` is added (``d_final`` the final
-    distance): positive inside the success radius, negative and growing with the distance
-    outside it.
+    ``final_reward_scale * clip(1 - d_final / success_radius, -1, 1)`` is added (``d_final``
+    the final distance): positive inside the success radius, negative and growing with the
+    distance outside it, down to ``-final_reward_scale``.
     """
 
     def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random"):
@@ -233,7 +234,7 @@ class PanelTask:
         terminated = success | ~self.on_panel(self.positions)
         truncated = ~terminated & (self.steps >= self.scenario.max_steps)
         ended = terminated | truncated
-        reward[ended] += self.scenario.final_reward_scale * (1.0 - after[ended] / self.radius_px)
+        reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / self.radius_px, -1.0, 1.0)
         return reward, terminated, truncated
 
 

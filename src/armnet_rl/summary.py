@@ -1,7 +1,8 @@
 """Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.summary DIR``.
 
 Every job directory under DIR (one with Hydra's ``.hydra/``) is a row; a job without an
-``eval.json`` is marked ``failed`` (or ``running``) so a grid never hides a lost job.
+``eval.json`` is marked ``failed: <reason>`` (it wrote ``FAILED``) or ``incomplete`` (killed
+or still running), so a grid never hides a lost job.
 Writes ``summary.csv`` and ``summary.md`` into DIR and prints the Markdown table.
 """
 from __future__ import annotations
@@ -30,8 +31,11 @@ def _job_row(job: Path, root: Path) -> dict:
         data = json.loads(ev.read_text())
         row.update({k: data.get(k) for k in COLUMNS if k in data})
         row["status"] = "ok"
+    elif (job / "FAILED").is_file():
+        row["status"] = "failed: " + (job / "FAILED").read_text().strip()
     else:
-        row["status"] = "running" if (job / "checkpoints" / ".last.pt.tmp").exists() else "failed"
+        # No result and no recorded error: killed, or still going.
+        row["status"] = "incomplete"
     return row
 
 
@@ -75,9 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     md = to_markdown(rows)
     (root / "summary.md").write_text(md)
     print(md, end="")
-    failed = sum(r["status"] == "failed" for r in rows)
+    failed = sum(r["status"] != "ok" for r in rows)
     if failed:
-        print(f"{failed} of {len(rows)} jobs failed", file=sys.stderr)
+        print(f"{failed} of {len(rows)} jobs have no result", file=sys.stderr)
     return 0
 
 

@@ -1,0 +1,85 @@
+"""``python -m armnet_rl.bench train``: frames/s of the training loop per model x seq, and where the time goes.
+
+For each combination it runs the real loop of :func:`armnet_rl.training.run` (collector,
+replay buffer, ``Agent.update``) on the built-in far scene for ``--frames`` frames after the
+random warm-up, and reports:
+
+  frames_per_s      collected frames per second of the whole loop (updates included)
+  network_share     time in ArmNet's forward (acting and loss) and backward / loop time
+  rest_share        1 - network_share: collection, buffer, bookkeeping (target: <= 0.30)
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+
+def _timed(fn, acc: list):
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            acc[0] += time.perf_counter() - t0
+    return wrapper
+
+
+def bench_one(model: str, seq: str, frames: int, threads: int) -> dict:
+    from omegaconf import OmegaConf
+
+    from ..agent import updates_per_batch
+    from ..config import Config
+    from ..training import build
+
+    torch.set_num_threads(threads)
+    cfg = OmegaConf.structured(Config)
+    cfg.model.kind, cfg.seq.mode = model, seq
+    cfg.train.frames = frames + cfg.collector.frames_per_batch
+    cfg.collector.init_random_frames = cfg.collector.frames_per_batch
+    p = build(cfg, "/tmp/armnet_rl_bench")
+    net_time = [0.0]
+    p.qnet.net.forward = _timed(p.qnet.net.forward, net_time)
+    orig_backward = torch.Tensor.backward
+    torch.Tensor.backward = _timed(orig_backward, net_time)
+    try:
+        it = iter(p.collector)
+        data = next(it)  # the random warm-up batch fills the buffer
+        p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+        n_updates = updates_per_batch(cfg)
+        net_time[0] = 0.0
+        done, t0 = 0, time.perf_counter()
+        while done < frames:
+            data = next(it)
+            done += data.numel()
+            p.egreedy.step(data.numel())
+            p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+            for _ in range(n_updates):
+                p.agent.update()
+        total = time.perf_counter() - t0
+    finally:
+        torch.Tensor.backward = orig_backward
+        p.collector.shutdown()
+    share = net_time[0] / total
+    return {"frames_per_s": round(done / total, 1), "network_share": round(share, 3), "rest_share": round(1 - share, 3),
+            "frames": done, "updates_per_frame": n_updates / cfg.collector.frames_per_batch}
+
+
+def main(argv: list[str]) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench train")
+    parser.add_argument("--frames", type=int, default=1600, help="frames timed per combination")
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--only", nargs="*", default=None, help="e.g. ann/fixed sigma_delta/variable")
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error(f"--frames must be >= 1, got {args.frames}")
+    combos = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
+    if args.only:
+        combos = [tuple(c.split("/")) for c in args.only]
+    out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads) for m, s in combos}
+    import os
+
+    out["threads"] = args.threads
+    out["load_average_1min"] = round(os.getloadavg()[0], 2)
+    return out
