@@ -248,7 +248,26 @@ def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overr
     return PanelTask(scene, scenario, num_envs, camera, start=start)
 
 
-class PanelCenteringEnv(gym.Env):
+class _TaskViews:
+    """What both Gymnasium envs expose of their :class:`PanelTask`."""
+
+    task: PanelTask
+
+    @property
+    def grid_starts(self) -> np.ndarray:
+        """The evaluation starts ``[N, 2]`` (x, y) px of this scenario."""
+        return self.task.grid_starts
+
+    @property
+    def scene(self) -> PanelScene:
+        return self.task.scene
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.task.scenario
+
+
+class PanelCenteringEnv(_TaskViews, gym.Env):
     """Centre the target in the camera view by moving the arm; one episode at a time.
 
     Args:
@@ -277,19 +296,6 @@ class PanelCenteringEnv(gym.Env):
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
         self.action_space = spaces.Discrete(4)
-
-    @property
-    def grid_starts(self) -> np.ndarray:
-        """The evaluation starts ``[N, 2]`` (x, y) px of this scenario."""
-        return self.task.grid_starts
-
-    @property
-    def scene(self) -> PanelScene:
-        return self.task.scene
-
-    @property
-    def scenario(self) -> Scenario:
-        return self.task.scenario
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -320,7 +326,7 @@ def _unbatch(info: dict[str, np.ndarray]) -> dict[str, Any]:
     return out
 
 
-class PanelCenteringVectorEnv(gym.vector.VectorEnv):
+class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
     """``num_envs`` centring episodes stepped in one numpy call (no loop over envs).
 
     Args: as :class:`PanelCenteringEnv`, plus ``num_envs`` and ``autoreset_mode``:
@@ -347,18 +353,6 @@ class PanelCenteringVectorEnv(gym.vector.VectorEnv):
         self.single_action_space = spaces.Discrete(4)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-
-    @property
-    def grid_starts(self) -> np.ndarray:
-        return self.task.grid_starts
-
-    @property
-    def scene(self) -> PanelScene:
-        return self.task.scene
-
-    @property
-    def scenario(self) -> Scenario:
-        return self.task.scenario
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
