@@ -82,14 +82,14 @@ class BufferConfig:
 @dataclass
 class LossConfig:
     gamma: float = 0.95
-    double_dqn: bool = False
+    double_dqn: bool = True
     loss_function: str = "smooth_l1"  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
 
 
 @dataclass
 class OptimConfig:
-    lr: float = 0.01
+    lr: float = 0.001  # the paper: 0.01, which diverges here (see README, Training)
     weight_decay: float = 0.0
     frames_per_update: int = 10  # one optimisation step per this many collected frames
     max_grad_norm: float = 10.0

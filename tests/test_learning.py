@@ -1,0 +1,42 @@
+"""A short real run on a small, easy scene learns: far better than a random policy."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+import yaml
+from tensordict.nn import TensorDictSequential
+from torchrl.data import OneHot
+from torchrl.modules import EGreedyModule
+
+from armnet_rl import agent as A
+from armnet_rl.envs import grid_starts, scenario_from
+from armnet_rl.evaluation import evaluate, select_starts
+from armnet_rl.scene import builtin_panel
+from armnet_rl.training import build, run
+from test_training import make_cfg
+
+
+def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
+    # A 30 x 26 cm crop around the thermostat: the target is in every 40 cm view.
+    scene = builtin_panel(width_px=1360, height_px=1080, px_per_cm=20.0, pad_px=400)
+    tx, ty = map(int, scene.target_px)
+    top = max(0, ty - 300)
+    crop = np.ascontiguousarray(scene.image[top : ty + 300, tx - 300 : tx + 300])
+    cv2.imwrite(str(tmp_path / "easy.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+    (tmp_path / "easy.yaml").write_text(yaml.safe_dump({"target_px": [300, ty - top], "px_per_cm": 20.0, "pad_px": 400}))
+    cfg = make_cfg(
+        "model=ann", "train.frames=8000", "env.num_envs=8", "collector.frames_per_batch=80",
+        "collector.init_random_frames=400", "exploration.annealing_frames=2000", "optim.frames_per_update=5",
+        "eval.every_frames=0", "eval.starts=200", "progress=false", "train.checkpoint_every_frames=100000",
+        "env.max_steps=20", f"env.scene.image={tmp_path / 'easy.png'}", f"env.scene.annotation={tmp_path / 'easy.yaml'}",
+    )
+    trained = run(cfg, tmp_path / "run")["success_rate"]
+
+    p = build(cfg, tmp_path / "random")
+    random_policy = TensorDictSequential(p.actor, EGreedyModule(OneHot(4), eps_init=1.0, eps_end=1.0))
+    starts = select_starts(grid_starts(p.scene, scenario_from("far", max_steps=20)), 200)
+    torch.manual_seed(0)
+    random = evaluate(cfg, random_policy, p.qnet, p.scene, starts)["success_rate"]
+    assert random < 0.3
+    assert trained >= 0.4 and trained >= 2 * random, (trained, random)
