@@ -35,7 +35,7 @@ def main(cfg) -> None:
             f"{summary['model']}/{summary['seq']}/{summary['env']}: {summary['success_rate']:.1%} of "
             f"{summary['n_starts']} starts centred, mean error {summary['mean_error_cm']:.2f} cm "
             f"(lattice limit {summary['lattice_limit_cm']:.2f} cm), "
-            f"{summary['synops_per_decision']:.3g} synops/decision vs {summary['ann_macs_per_decision']:.3g} ANN MACs"
+            f"{summary['synops_exact_per_decision']:.3g} synaptic ops/decision vs {summary['ann_macs_per_decision']:.3g} ANN MACs"
         )
 
 

@@ -118,14 +118,18 @@ def _activity_fields(activity: dict | None, qnet) -> dict:
     macs = int(qnet.net.macs_per_frame())
     if not activity or not activity.get("decisions"):
         # The ANN spends its MACs on every frame it sees; the fixed ANN sees one per decision.
-        return {"synops_per_decision": float(macs), "ann_macs_per_decision": float(macs), "event_rate": 1.0,
-                "layers": {}}
+        return {"synops_per_decision": float(macs), "synops_exact_per_decision": float(macs),
+                "ann_macs_per_decision": float(macs), "event_rate": 1.0, "layers": {}}
     per = activity["per_decision"]
     total = per["total"]
-    layers = {name: {"event_rate": row["event_rate"], "synops": row["synops"], "macs": row["macs"]}
+    layers = {name: {"event_rate": row["event_rate"], "synops": row["synops"], "synops_exact": row["synops_exact"],
+                     "macs": row["macs"]}
               for name, row in per.items() if name != "total"}
     out = {
+        # Lava-DL's count (events x C_out x kernel area / stride area; dense: events x out).
         "synops_per_decision": float(total["synops"]),
+        # Each event times its true fan-out: equals the ANN's MACs when every input fires.
+        "synops_exact_per_decision": float(total["synops_exact"]),
         # What the ANN spends for one decision: one frame (it never needs more).
         "ann_macs_per_decision": float(macs),
         "event_rate": float(total["event_rate"]),
@@ -136,6 +140,7 @@ def _activity_fields(activity: dict | None, qnet) -> dict:
         row = frames.get(group, {}).get("total")
         if row is not None and activity["frames"].get(group):
             out[f"synops_per_{group}_frame"] = float(row["synops"])
+            out[f"synops_exact_per_{group}_frame"] = float(row["synops_exact"])
     return out
 
 

@@ -26,7 +26,7 @@ def _timed(fn, acc: list):
     return wrapper
 
 
-def bench_one(model: str, seq: str, frames: int, threads: int) -> dict:
+def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | None = None) -> dict:
     from omegaconf import OmegaConf
 
     from ..agent import updates_per_batch
@@ -36,6 +36,8 @@ def bench_one(model: str, seq: str, frames: int, threads: int) -> dict:
     torch.set_num_threads(threads)
     cfg = OmegaConf.structured(Config)
     cfg.model.kind, cfg.seq.mode = model, seq
+    if num_envs:
+        cfg.env.num_envs = num_envs
     cfg.train.frames = frames + cfg.collector.frames_per_batch
     cfg.collector.init_random_frames = cfg.collector.frames_per_batch
     p = build(cfg, "/tmp/armnet_rl_bench")
@@ -70,6 +72,7 @@ def main(argv: list[str]) -> dict:
     parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench train")
     parser.add_argument("--frames", type=int, default=1600, help="frames timed per combination")
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--num-envs", type=int, default=None, help="default: the config's env.num_envs")
     parser.add_argument("--only", nargs="*", default=None, help="e.g. ann/fixed sigma_delta/variable")
     args = parser.parse_args(argv)
     if args.frames < 1:
@@ -77,7 +80,7 @@ def main(argv: list[str]) -> dict:
     combos = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
     if args.only:
         combos = [tuple(c.split("/")) for c in args.only]
-    out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads) for m, s in combos}
+    out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads, args.num_envs) for m, s in combos}
     import os
 
     out["threads"] = args.threads
