@@ -97,3 +97,98 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(
     ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
     # Learning starts at frame 160; the checkpoint before it is the one kept, and it is sound.
     assert ck["frames"] == 80 and all(torch.isfinite(v).all() for v in ck["model"].values())
+
+
+# ---------------------------------------------------------------------- bad input from the command line
+def _cli_fails(args, match, tmp_path):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 2, (r.returncode, r.stderr[-1500:])
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert lines and match in lines[-1], r.stderr[-1500:]
+    assert "Traceback" not in r.stderr
+    return r
+
+
+@pytest.fixture()
+def bad_files(tmp_path):
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(tmp_path / "ok.png"), np.zeros((600, 800, 3), np.uint8))
+    (tmp_path / "text.png").write_text("not an image")
+    ok, jpg = cv2.imencode(".jpg", np.full((300, 300, 3), 90, np.uint8))
+    (tmp_path / "cut.jpg").write_bytes(jpg.tobytes()[:300])
+    (tmp_path / "ok.yaml").write_text("target_px: [400, 300]\npx_per_cm: 10\npad_px: 400\n")
+    (tmp_path / "nofield.yaml").write_text("target_px: [400, 300]\n")
+    (tmp_path / "wrongtype.yaml").write_text("target_px: [400, 300]\npx_per_cm: [1, 2]\n")
+    (tmp_path / "outside.yaml").write_text("target_px: [900, 300]\npx_per_cm: 10\npad_px: 400\n")
+    (tmp_path / "smallpad.yaml").write_text("target_px: [400, 300]\npx_per_cm: 10\npad_px: 100\n")
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "image, annotation, extra, match",
+    [
+        ("missing.png", "ok.yaml", [], "panel image not found"),
+        ("text.png", "ok.yaml", [], "could not be decoded"),
+        ("cut.jpg", "ok.yaml", [], "truncated JPEG"),
+        ("ok.png", "missing.yaml", [], "annotation file not found"),
+        ("ok.png", "nofield.yaml", [], "missing 'px_per_cm'"),
+        ("ok.png", "wrongtype.yaml", [], "px_per_cm must be a number > 0"),
+        ("ok.png", "outside.yaml", [], "outside the image"),
+        ("ok.png", "smallpad.yaml", [], "does not fit the padded scene"),
+        ("ok.png", "ok.yaml", ["env.step_cm=-2"], "env.step_cm=-2"),
+        ("ok.png", "ok.yaml", ["model.threshold=-0.5"], "model.threshold=-0.5"),
+        ("ok.png", "ok.yaml", ["env.obs_size=0"], "env.obs_size=0"),
+    ],
+)
+def test_train_cli_refuses_bad_scenes_and_values(bad_files, image, annotation, extra, match):
+    run_dir = bad_files / "run"
+    _cli_fails(["train.py", f"env.scene.image={bad_files / image}", f"env.scene.annotation={bad_files / annotation}",
+                *extra, f"hydra.run.dir={run_dir}", "progress=false"], match, bad_files)
+    # Nothing that looks like a finished run is left behind.
+    assert not (run_dir / "eval.json").exists() and not (run_dir / "checkpoints").exists()
+
+
+def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo):
+    from armnet_rl.training import run
+
+    run_dir = tmp_path / "run"
+    run(make_cfg("model=ann", "train.frames=160", *SMALL, *photo), run_dir)
+    last = run_dir / "checkpoints" / "last.pt"
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 3])
+    _cli_fails(["train.py", "resume=true", f"hydra.run.dir={run_dir}"], "not a readable checkpoint", tmp_path)
+    _cli_fails(["evaluate.py", f"run={run_dir}"], "not a readable checkpoint", tmp_path)
+    torch.save({"weights": 1}, last)
+    _cli_fails(["evaluate.py", f"run={run_dir}"], "not an armnet_rl checkpoint", tmp_path)
+    # A checkpoint of another model kind under a run whose weights are then loaded.
+    ck = torch.load(io_bytes(data), weights_only=False)
+    ck["config"]["model"]["kind"] = "sigma_delta"
+    ck["model_kind"] = "sigma_delta"
+    ck["model"] = {"bogus": torch.zeros(1)}
+    torch.save(ck, last)
+    _cli_fails(["evaluate.py", f"run={run_dir}"], "do not fit model=sigma_delta", tmp_path)
+
+
+def io_bytes(data: bytes):
+    import io
+
+    return io.BytesIO(data)
+
+
+def test_bench_and_summary_refuse_bad_arguments(tmp_path):
+    _cli_fails(["-m", "armnet_rl.bench", "gpu"], "bench command must be one of", tmp_path)
+    _cli_fails(["-m", "armnet_rl.summary", str(tmp_path / "nothing")], "is not a directory", tmp_path)
+    _cli_fails(["-m", "armnet_rl.summary", str(tmp_path)], "holds no runs", tmp_path)
+
+
+def test_same_seed_same_eval_json(tmp_path, photo):
+    from armnet_rl.training import run
+
+    cfg = ["model=sigma_delta", "seq=fixed", "train.frames=240", *SMALL, *photo]
+    a = run(make_cfg(*cfg), tmp_path / "a")
+    b = run(make_cfg(*cfg), tmp_path / "b")
+    drop = {"train_time_s", "eval_time_s"}
+    assert {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}

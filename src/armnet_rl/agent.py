@@ -209,6 +209,14 @@ class Agent:
         self.buffer.sampler.beta = beta
         return beta
 
+    def bytes_per_transition(self) -> int:
+        """Bytes one stored transition takes in the replay buffer (frames are uint8)."""
+        storage = self.buffer.storage
+        if len(storage) == 0:
+            return 0
+        one = storage[0]
+        return int(sum(t.numel() * t.element_size() for t in one.values(True, True)))
+
     def update(self) -> dict[str, float]:
         """One optimisation step on a prioritized sample; returns its loss and mean Q."""
         batch = self.buffer.sample().to(self.cfg.device)

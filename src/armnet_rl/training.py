@@ -337,6 +337,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     res = evaluate(cfg, p.actor, p.qnet, p.scene, starts)
     summary = eval_summary(cfg, res, frames)
     summary["train_time_s"] = round(train_time_s, 2)
+    summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
     plot_final_positions(p.scene, res, run_dir / "final_positions.png",
