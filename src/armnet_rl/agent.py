@@ -116,7 +116,8 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
     """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
     qnet = make_qnet(
         cfg.model.kind, cfg.seq.mode, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size,
-        threshold=cfg.model.threshold, learnable_threshold=cfg.model.learnable_threshold,
+        threshold=cfg.model.threshold, input_threshold=cfg.model.input_threshold,
+        learnable_threshold=cfg.model.learnable_threshold,
         scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
     )
     if cfg.train.compile:

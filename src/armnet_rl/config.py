@@ -50,7 +50,11 @@ class EnvConfig:
 @dataclass
 class ModelConfig:
     kind: str = "sigma_delta"  # sigma_delta | ann
-    threshold: float = 0.5
+    threshold: float = 0.5  # hidden layers, in activation units (the paper's 0.5)
+    # The input layer sees pixels in [0, 1]: the paper's 0.5 read in the camera's grey levels
+    # (0.5 / 255) sends every change of one level or more, so the input is not degraded.
+    # 0.5 here would never send a pixel darker than mid-grey.
+    input_threshold: float = 0.5 / 255
     learnable_threshold: bool = False
     scale_grad: float = 1.5
     tau_grad: float = 1.0
@@ -174,6 +178,7 @@ def validate(cfg: DictConfig | Config) -> None:
     for name in ("optim.lr", "optim.max_grad_norm"):
         _positive(_get(c, name), name)
     _positive(c.model.threshold, "model.threshold", allow_zero=True)
+    _positive(c.model.input_threshold, "model.input_threshold", allow_zero=True)
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.collector.init_random_frames, "collector.init_random_frames", allow_zero=True)
     _positive(c.eval.every_frames, "eval.every_frames", allow_zero=True)

@@ -183,3 +183,35 @@ def plot_final_positions(scene: PanelScene, result: dict, path: str | Path, titl
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
     tmp.replace(path)
+
+
+@torch.no_grad()
+def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
+    """One greedy episode from ``start_px`` (x, y) px, step by step, for figures.
+
+    Returns ``positions`` ``[T + 1, 2]`` px (start first), ``frames`` ``[T + 1, C, H, W]``
+    uint8 (the newest camera frame at each position), ``actions`` ``[T]`` (0 up, 1 down, 2
+    left, 3 right), ``distance_cm`` ``[T + 1]`` and ``success``.
+    """
+    from .agent import make_train_env, scenario_overrides
+
+    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    env = make_train_env(cfg, scene, num_envs=1, start=np.asarray(start_px, dtype=np.float64).reshape(1, 2))
+    if hasattr(qnet, "make_tensordict_primer"):
+        env.append_transform(qnet.make_tensordict_primer())
+    actor.eval()
+    data = env.rollout(scenario.max_steps, actor, break_when_any_done=True)
+    env.close()
+    data = data[0]
+    obs = data["observation"]
+    nxt = data["next", "observation"]
+    if obs.ndim == 5:  # fixed mode: the newest frame of each stack
+        obs, nxt = obs[:, -1], nxt[:, -1]
+    return {
+        "positions": np.concatenate([np.asarray(start_px, dtype=np.float64).reshape(1, 2),
+                                     data["next", "position_px"].numpy()]),
+        "frames": torch.cat([obs[:1], nxt]).numpy(),
+        "actions": data["action"].argmax(-1).numpy(),
+        "distance_cm": np.concatenate([data["distance_cm"][:1].numpy(), data["next", "distance_cm"].numpy()]),
+        "success": bool(data["next", "success"][-1]),
+    }
