@@ -36,7 +36,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import make_env
-from .qnet import make_qnet
+from .qnet import STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
 
 __all__ = [
@@ -58,10 +58,9 @@ __all__ = [
 def make_scene(cfg) -> PanelScene:
     """The built-in panel, or the user's photo when ``env.scene.image`` is set."""
     s = cfg.env.scene
-    if s.image is not None:
-        extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
-        return PanelScene.from_file(s.image, s.annotation, **extra)
     extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
+    if s.image is not None:
+        return PanelScene.from_file(s.image, s.annotation, **extra)
     return builtin_panel(seed=s.seed, **extra)
 
 
@@ -154,7 +153,7 @@ def buffer_exclude_keys(cfg, qnet) -> list:
     the stored window already holds."""
     keys = []
     if getattr(qnet, "state_keys", None):
-        keys += ["sd_state", ("next", "sd_state")]
+        keys += [STATE_KEY, ("next", STATE_KEY)]
     if needs_window(cfg):
         keys += ["observation", ("next", "observation")]
     keys += ["collector"]
