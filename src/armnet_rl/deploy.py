@@ -1,0 +1,324 @@
+"""On the robot: a step-by-step controller, the interfaces a robot implements, and a simulated robot.
+
+* :class:`ArmController` loads a trained run and, for each full gripper-camera frame, returns
+  the action, its Q-values and whether the target is considered centred. A sigma-delta policy
+  runs in variable mode: one frame per call, its state carried from call to call.
+* :class:`Camera` and :class:`Arm` are the two small protocols a robot implements.
+* :class:`SimulatedCamera` and :class:`SimulatedArm` implement them on a
+  :class:`~armnet_rl.scene.PanelScene`, with the faults of a real arm and camera: sway and drift
+  of the arm, motion blur along the last move, white-balance and exposure shifts, noise.
+* ``python -m armnet_rl.deploy run=PATH`` runs the paper's robot protocol in simulation: starts
+  near the edges of the panel, at most 10 steps, the mean final distance in cm with and
+  without camera faults, and a figure of the trajectories.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+import torch
+
+from .scene import PanelScene
+
+__all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
+
+_MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])  # up, down, left, right (image axes)
+
+
+class Camera(Protocol):
+    """A gripper camera: ``read()`` returns the current frame ``[H, W, 3]`` uint8, RGB, any size.
+
+    The frame should show the panel square-on; the controller crops its centre square, which is
+    taken to span the view the policy was trained on (40 cm far, 20 cm close)."""
+
+    def read(self) -> np.ndarray: ...
+
+
+class Arm(Protocol):
+    """An arm that moves the camera parallel to the panel: ``move(action, step_cm)``.
+
+    ``action`` 0 up, 1 down, 2 left, 3 right, as seen in the camera image."""
+
+    def move(self, action: int, step_cm: float) -> None: ...
+
+
+@dataclass
+class Decision:
+    """What the controller decided for one frame."""
+
+    action: int
+    q_values: np.ndarray  # [4]
+    centred: bool  # the policy wants to undo its last move: it is as close as its steps allow
+    step: int  # decisions since reset(), this one included
+    done: bool  # centred, or the step limit reached
+
+
+class ArmController:
+    """Runs a trained policy on camera frames, one decision per frame.
+
+    Args:
+        run: a run directory (with ``checkpoints/last.pt``).
+        max_steps: decisions per approach (the paper used 10 on the robot).
+        bgr: frames come in OpenCV's BGR order (default RGB).
+
+    A sigma-delta model runs in variable mode whatever it was trained with (that is what the
+    robot does: one new frame per decision, state carried); an ANN runs frame by frame.
+    ``reset()`` starts a new approach (zero state).
+    """
+
+    def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu"):
+        from .qnet import make_qnet
+        from .reevaluate import load_run
+
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        cfg, payload = load_run(Path(run))
+        self.cfg = cfg
+        self.max_steps = max_steps
+        self.bgr = bool(bgr)
+        self.size = int(cfg.env.obs_size)
+        self.grey = bool(cfg.env.grey)
+        m = cfg.model
+        self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
+                              threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len)
+        try:
+            self.qnet.net.load_state_dict(payload["model"])
+        except (RuntimeError, KeyError) as exc:
+            raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {str(exc).splitlines()[0]}") from None
+        self.qnet.net.to(device).eval()
+        self.device = device
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new approach: zero state, step counter 0."""
+        self.state = None
+        self.steps = 0
+        self.last_action: int | None = None
+
+    def preprocess(self, frame: np.ndarray) -> np.ndarray:
+        """Centre square of a camera frame, shrunk to the policy's input: ``[C, size, size]`` uint8."""
+        frame = np.asarray(frame)
+        if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
+            raise ValueError(f"camera frame must be [H, W, 3] uint8, got shape {frame.shape} dtype {frame.dtype}")
+        h, w = frame.shape[:2]
+        side = min(h, w)
+        y0, x0 = (h - side) // 2, (w - side) // 2
+        square = frame[y0 : y0 + side, x0 : x0 + side]
+        if self.bgr:
+            square = cv2.cvtColor(square, cv2.COLOR_BGR2RGB)
+        small = cv2.resize(square, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        if self.grey:
+            return cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)[None]
+        return np.ascontiguousarray(small.transpose(2, 0, 1))
+
+    @torch.no_grad()
+    def step(self, frame: np.ndarray) -> Decision:
+        """Decide on one camera frame (any size); advances the state by this frame."""
+        from tensordict import TensorDict
+
+        from .qnet import STATE_KEY
+
+        obs = torch.from_numpy(self.preprocess(frame)).to(self.device)[None]  # [1, C, H, W]
+        td = TensorDict({"observation": obs, "is_init": torch.tensor([[self.state is None]], device=self.device)},
+                        batch_size=[1])
+        if self.state is not None:
+            td.update(self.state)
+        td = self.qnet(td)
+        if ("next", STATE_KEY) in td.keys(True):
+            # The module's recurrent convention: the next state comes back under "next".
+            self.state = td.get("next").select(STATE_KEY)
+        else:
+            self.state = TensorDict({}, batch_size=[1])
+        self.steps += 1
+        q = td["action_value"][0].cpu().numpy()
+        action = int(q.argmax())
+        opposite = {0: 1, 1: 0, 2: 3, 3: 2}
+        centred = self.last_action is not None and opposite[self.last_action] == action
+        self.last_action = action
+        return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps)
+
+
+# ---------------------------------------------------------------------- simulated robot
+@dataclass
+class SimulatedArm:
+    """The camera's position on a panel, moved by commands with the errors of a real arm.
+
+    ``sway_cm``: random error of each move (std, cm, as a legged robot's body sways);
+    ``drift_cm``: a constant bias added to every move (x, y cm).
+    """
+
+    scene: PanelScene
+    position_px: np.ndarray
+    sway_cm: float = 0.0
+    drift_cm: tuple[float, float] = (0.0, 0.0)
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    last_move: int | None = None
+
+    def move(self, action: int, step_cm: float) -> None:
+        move_cm = _MOVES[int(action)] * step_cm + np.asarray(self.drift_cm) + self.rng.normal(0, self.sway_cm, 2)
+        self.position_px = self.position_px + move_cm * self.scene.px_per_cm
+        self.last_move = int(action)
+
+    def distance_cm(self) -> float:
+        return float(np.hypot(*(self.position_px - np.asarray(self.scene.target_px)))) / self.scene.px_per_cm
+
+
+@dataclass
+class SimulatedCamera:
+    """A gripper camera over a :class:`SimulatedArm`: ``read()`` gives ``[px, px, 3]`` uint8 RGB.
+
+    Faults (all off by default): ``blur_px`` motion blur along the last move (length in output
+    px), ``white_balance`` per-channel gain spread (e.g. 0.1: gains in [0.9, 1.1]),
+    ``exposure`` brightness gain spread, ``noise`` Gaussian noise std in grey levels. Gains are
+    drawn once per approach (``new_approach()``), noise per frame.
+    """
+
+    arm: SimulatedArm
+    view_cm: float
+    px: int = 240
+    blur_px: float = 0.0
+    white_balance: float = 0.0
+    exposure: float = 0.0
+    noise: float = 0.0
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(1))
+    gains: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    def new_approach(self) -> None:
+        wb = self.rng.uniform(1 - self.white_balance, 1 + self.white_balance, 3)
+        self.gains = wb * self.rng.uniform(1 - self.exposure, 1 + self.exposure)
+
+    def read(self) -> np.ndarray:
+        scene = self.arm.scene
+        view = int(round(self.view_cm * scene.px_per_cm))
+        ph, pw = scene.padded_shape
+        x0 = int(np.clip(round(self.arm.position_px[0] + scene.pad_px - view / 2), 0, pw - view))
+        y0 = int(np.clip(round(self.arm.position_px[1] + scene.pad_px - view / 2), 0, ph - view))
+        img = cv2.resize(scene.padded[y0 : y0 + view, x0 : x0 + view], (self.px, self.px), interpolation=cv2.INTER_AREA)
+        img = img.astype(np.float32)
+        if self.blur_px > 0 and self.arm.last_move is not None:
+            k = max(1, int(round(self.blur_px)))
+            kernel = np.zeros((2 * k + 1, 2 * k + 1), np.float32)
+            dx, dy = _MOVES[self.arm.last_move]
+            for t in range(-k, k + 1):
+                kernel[k + int(t * dy), k + int(t * dx)] = 1.0
+            img = cv2.filter2D(img, -1, kernel / kernel.sum())
+        img = img * self.gains[None, None, :]
+        if self.noise > 0:
+            img = img + self.rng.normal(0, self.noise, img.shape)
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+
+FAULTS = {"blur_px": 6.0, "white_balance": 0.15, "exposure": 0.25, "noise": 6.0}
+ARM_ERRORS = {"sway_cm": 0.5, "drift_cm": (0.3, -0.2)}
+
+
+def edge_starts(scene: PanelScene, n: int = 8, margin_cm: float = 8.0) -> np.ndarray:
+    """``n`` starts spread around the panel, ``margin_cm`` in from its edges (x, y) px."""
+    w, h = scene.size_px
+    m = margin_cm * scene.px_per_cm
+    t = (np.arange(n) + 0.5) / n * 2 * (w - 2 * m + h - 2 * m)  # walk the rectangle's perimeter
+    a, b = w - 2 * m, h - 2 * m
+    pts = []
+    for s in t:
+        if s < a:
+            pts.append((m + s, m))
+        elif s < a + b:
+            pts.append((w - m, m + s - a))
+        elif s < 2 * a + b:
+            pts.append((w - m - (s - a - b), h - m))
+        else:
+            pts.append((m, h - m - (s - 2 * a - b)))
+    return np.round(np.array(pts))
+
+
+def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
+    """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
+    from .envs import scenario_from
+
+    scenario = scenario_from(controller.cfg.env.scenario)
+    rng = np.random.default_rng(seed)
+    finals, paths = [], []
+    for start in starts:
+        arm = SimulatedArm(scene, np.asarray(start, dtype=np.float64), rng=rng, **(ARM_ERRORS if faults else {}))
+        cam = SimulatedCamera(arm, scenario.view_cm, rng=rng, **(FAULTS if faults else {}))
+        cam.new_approach()
+        controller.reset()
+        path = [arm.position_px.copy()]
+        while True:
+            d = controller.step(cam.read())
+            if d.centred:
+                break
+            arm.move(d.action, scenario.step_cm)
+            path.append(arm.position_px.copy())
+            if d.done:
+                break
+        finals.append(arm.distance_cm())
+        paths.append(np.array(path))
+    return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
+    import json
+
+    argv = sys.argv[1:] if argv is None else argv
+    args = dict(a.split("=", 1) for a in argv if "=" in a)
+    bad = [a for a in argv if "=" not in a] + [k for k in args if k not in ("run", "starts", "max_steps", "seed")]
+    if bad or "run" not in args:
+        print("error: usage: python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0]", file=sys.stderr)
+        return 2
+    try:
+        n, max_steps, seed = int(args.get("starts", 8)), int(args.get("max_steps", 10)), int(args.get("seed", 0))
+        if n < 1:
+            raise ValueError(f"starts={n} is not valid: expected an integer >= 1")
+        controller = ArmController(args["run"], max_steps=max_steps)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    from .agent import make_scene
+
+    scene = make_scene(controller.cfg)
+    starts = edge_starts(scene, n)
+    out = {}
+    for faults in (False, True):
+        res = run_protocol(controller, scene, starts, faults, seed)
+        out["with_faults" if faults else "clean"] = res
+    run = Path(args["run"])
+    _plot(scene, starts, out, run / "robot_protocol.png")
+    report = {k: {"mean_final_distance_cm": v["mean_final_distance_cm"], "final_distance_cm": v["final_distance_cm"]}
+              for k, v in out.items()}
+    report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4)
+    (run / "robot_protocol.json").write_text(json.dumps(report, indent=2))
+    print(f"clean camera: {report['clean']['mean_final_distance_cm']:.2f} cm, with faults: "
+          f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
+          f"(paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")
+    return 0
+
+
+def _plot(scene, starts, out, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w, h = scene.size_px
+    step = max(1, w // 1600)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    for ax, (name, res) in zip(axes, out.items()):
+        ax.imshow(scene.image[::step, ::step], extent=(0, w, h, 0))
+        for p in res["paths"]:
+            ax.plot(p[:, 0], p[:, 1], "-o", ms=2, lw=1)
+        ax.scatter(*scene.target_px, marker="*", s=160, c="yellow", edgecolors="k")
+        ax.set_title(f"{name}: mean final distance {res['mean_final_distance_cm']:.2f} cm", fontsize=9)
+        ax.set_axis_off()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

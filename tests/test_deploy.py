@@ -1,0 +1,97 @@
+"""The robot side: the step-by-step controller and the simulated robot protocol."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from armnet_rl.deploy import ArmController, SimulatedArm, SimulatedCamera, edge_starts, run_protocol
+from test_training import ROOT, SMALL, make_cfg, photo  # noqa: F401  (fixture)
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory, photo):
+    from armnet_rl.training import run
+
+    d = tmp_path_factory.mktemp("deploy") / "run"
+    run(make_cfg("model=sigma_delta", "seq=fixed", "train.frames=160", "seq.max_len=3", *SMALL, *photo), d)
+    return d
+
+
+def _frames(n, size=(240, 320), seed=0):
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (size[0] + 4 * n, size[1] + 4 * n, 3), dtype=np.uint8)
+    return [np.ascontiguousarray(base[4 * i : 4 * i + size[0], 4 * i : 4 * i + size[1]]) for i in range(n)]
+
+
+def test_controller_carries_state_like_the_variable_mode_and_resets(trained_run):
+    ctl = ArmController(trained_run, max_steps=50)
+    frames = _frames(7)
+    q = np.stack([ctl.step(f).q_values for f in frames])
+    # The same frames through the network in sequence mode (zero state, reset every max_len = 3).
+    obs = torch.from_numpy(np.stack([ctl.preprocess(f) for f in frames]))[None]
+    ref = ctl.qnet.q_sequence(obs, torch.zeros(1, 7, dtype=torch.bool))[0].detach().numpy()
+    assert np.allclose(q, ref, atol=1e-5)
+    # Without the carried state the later steps would differ (so the check above can fail).
+    fresh = ctl.qnet.q_sequence(obs[:, 1:2], torch.ones(1, 1, dtype=torch.bool))[0, 0].detach().numpy()
+    assert not np.allclose(fresh, q[1], atol=1e-4)
+    ctl.reset()
+    again = np.stack([ctl.step(f).q_values for f in frames])
+    assert np.allclose(again, q, atol=1e-6)
+
+
+def test_controller_step_limit_and_any_input_size(trained_run):
+    ctl = ArmController(trained_run, max_steps=3)
+    decisions = [ctl.step(f) for f in _frames(3, size=(480, 640))]
+    assert [d.step for d in decisions] == [1, 2, 3] and decisions[-1].done
+    ctl.reset()
+    assert ctl.step(_frames(1, size=(97, 61))[0]).q_values.shape == (4,)
+    with pytest.raises(ValueError, match=r"\[H, W, 3\] uint8"):
+        ctl.step(np.zeros((50, 50), np.uint8))
+    with pytest.raises(ValueError, match="max_steps"):
+        ArmController(trained_run, max_steps=0)
+
+
+def test_bgr_frames_are_converted(trained_run):
+    rgb = _frames(1)[0]
+    a = ArmController(trained_run).preprocess(rgb)
+    b = ArmController(trained_run, bgr=True).preprocess(np.ascontiguousarray(rgb[..., ::-1]))
+    assert np.array_equal(a, b)
+
+
+def test_simulated_camera_faults_and_arm_errors(small_scene):
+    arm = SimulatedArm(small_scene, np.array([600.0, 500.0]))
+    clean = SimulatedCamera(arm, 40.0).read()
+    assert clean.shape == (240, 240, 3)
+    arm.move(3, 4.0)  # right, 4 cm: exactly 80 px at 20 px/cm without errors
+    assert np.allclose(arm.position_px, [680.0, 500.0])
+    moved = SimulatedCamera(arm, 40.0).read()
+    blurred = SimulatedCamera(arm, 40.0, blur_px=6).read()
+    assert not np.array_equal(moved, blurred)
+    cam = SimulatedCamera(arm, 40.0, white_balance=0.2, exposure=0.3, rng=np.random.default_rng(3))
+    cam.new_approach()
+    assert not np.allclose(cam.gains, 1.0) and not np.array_equal(cam.read(), moved)
+    swaying = SimulatedArm(small_scene, np.array([600.0, 500.0]), sway_cm=1.0)
+    swaying.move(3, 4.0)
+    assert not np.allclose(swaying.position_px, [680.0, 500.0])
+
+
+def test_robot_protocol_and_cli(trained_run, small_scene):
+    ctl = ArmController(trained_run, max_steps=10)
+    starts = edge_starts(small_scene, 8)
+    assert starts.shape == (8, 2)
+    res = run_protocol(ctl, small_scene, starts, faults=False)
+    assert len(res["final_distance_cm"]) == 8 and all(len(p) <= 11 for p in res["paths"])
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", f"run={trained_run}", "starts=4"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    report = json.loads((trained_run / "robot_protocol.json").read_text())
+    assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
+    assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "not a directory" in r.stderr
