@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from armnet_rl.augment import CameraFaults
 from armnet_rl.deploy import ArmController, SimulatedArm, SimulatedCamera, edge_starts, run_protocol
 from test_training import ROOT, SMALL, make_cfg, photo  # noqa: F401  (fixture)
 
@@ -70,9 +71,9 @@ def test_simulated_camera_faults_and_arm_errors(small_scene):
     arm.move(3, 4.0)  # right, 4 cm: exactly 80 px at 20 px/cm without errors
     assert np.allclose(arm.position_px, [680.0, 500.0])
     moved = SimulatedCamera(arm, 40.0).read()
-    blurred = SimulatedCamera(arm, 40.0, blur_px=6).read()
+    blurred = SimulatedCamera(arm, 40.0, faults=CameraFaults(blur_px=1.0)).read()
     assert not np.array_equal(moved, blurred)
-    cam = SimulatedCamera(arm, 40.0, white_balance=0.2, exposure=0.3, rng=np.random.default_rng(3))
+    cam = SimulatedCamera(arm, 40.0, faults=CameraFaults(white_balance=0.2, exposure=0.3), rng=np.random.default_rng(3))
     cam.new_approach()
     assert not np.allclose(cam.gains, 1.0) and not np.array_equal(cam.read(), moved)
     swaying = SimulatedArm(small_scene, np.array([600.0, 500.0]), sway_cm=1.0)

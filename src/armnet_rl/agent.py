@@ -75,12 +75,16 @@ def needs_window(cfg) -> bool:
     return cfg.seq.mode == "variable" and cfg.model.kind == "sigma_delta"
 
 
-def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None):
-    """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`."""
+def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None,
+                   augment: str | None = None):
+    """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`.
+
+    ``augment``: camera faults; default the training's ``env.augment``."""
     return make_env(
         cfg.env.scenario, cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene, frames=cfg.seq.frames,
         start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device, seed=seed,
-        window=cfg.seq.max_len if needs_window(cfg) else None, **scenario_overrides(cfg),
+        window=cfg.seq.max_len if needs_window(cfg) else None, augment=augment or cfg.env.augment,
+        **scenario_overrides(cfg),
     )
 
 

@@ -44,6 +44,7 @@ class EnvConfig:
     success_radius_cm: Optional[float] = None
     max_steps: Optional[int] = None
     final_reward_scale: Optional[float] = None
+    augment: str = "none"  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 
@@ -112,6 +113,7 @@ class EvalConfig:
     every_frames: int = 10_000  # periodic evaluation period (0: only at the end)
     periodic_starts: int = 256  # starts of each periodic evaluation
     batch: int = 1024  # starts evaluated together
+    augment: str = "none"  # camera faults during evaluation: none | faults
 
 
 @dataclass
@@ -170,6 +172,8 @@ def validate(cfg: DictConfig | Config) -> None:
     _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
     _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
     _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
+    _choice(c.env.augment, "env.augment", ("none", "faults"))
+    _choice(c.eval.augment, "eval.augment", ("none", "faults"))
     for name in ("env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",
                  "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
                  "train.frames", "eval.periodic_starts", "eval.batch", "exploration.annealing_frames",

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import torch
 
+from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .scene import PanelScene
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
@@ -171,25 +172,21 @@ class SimulatedArm:
 class SimulatedCamera:
     """A gripper camera over a :class:`SimulatedArm`: ``read()`` gives ``[px, px, 3]`` uint8 RGB.
 
-    Faults (all off by default): ``blur_px`` motion blur along the last move (length in output
-    px), ``white_balance`` per-channel gain spread (e.g. 0.1: gains in [0.9, 1.1]),
-    ``exposure`` brightness gain spread, ``noise`` Gaussian noise std in grey levels. Gains are
-    drawn once per approach (``new_approach()``), noise per frame.
+    ``faults`` (:class:`~armnet_rl.augment.CameraFaults`, default none): motion blur along the
+    arm's last move, white-balance / exposure / contrast shifts drawn once per approach
+    (``new_approach()``), and noise in every frame; the same operations as the training
+    augmentation, at this camera's resolution. The arm's own errors are :class:`SimulatedArm`'s.
     """
 
     arm: SimulatedArm
     view_cm: float
     px: int = 240
-    blur_px: float = 0.0
-    white_balance: float = 0.0
-    exposure: float = 0.0
-    noise: float = 0.0
+    faults: CameraFaults = field(default_factory=CameraFaults)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(1))
-    gains: np.ndarray = field(default_factory=lambda: np.ones(3))
+    gains: np.ndarray = field(default_factory=lambda: np.ones((1, 4)))
 
     def new_approach(self) -> None:
-        wb = self.rng.uniform(1 - self.white_balance, 1 + self.white_balance, 3)
-        self.gains = wb * self.rng.uniform(1 - self.exposure, 1 + self.exposure)
+        self.gains = draw_gains(self.rng, 1, 3, self.faults)
 
     def read(self) -> np.ndarray:
         scene = self.arm.scene
@@ -198,21 +195,11 @@ class SimulatedCamera:
         x0 = int(np.clip(round(self.arm.position_px[0] + scene.pad_px - view / 2), 0, pw - view))
         y0 = int(np.clip(round(self.arm.position_px[1] + scene.pad_px - view / 2), 0, ph - view))
         img = cv2.resize(scene.padded[y0 : y0 + view, x0 : x0 + view], (self.px, self.px), interpolation=cv2.INTER_AREA)
-        img = img.astype(np.float32)
-        if self.blur_px > 0 and self.arm.last_move is not None:
-            k = max(1, int(round(self.blur_px)))
-            kernel = np.zeros((2 * k + 1, 2 * k + 1), np.float32)
-            dx, dy = _MOVES[self.arm.last_move]
-            for t in range(-k, k + 1):
-                kernel[k + int(t * dy), k + int(t * dx)] = 1.0
-            img = cv2.filter2D(img, -1, kernel / kernel.sum())
-        img = img * self.gains[None, None, :]
-        if self.noise > 0:
-            img = img + self.rng.normal(0, self.noise, img.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+        move = -1 if self.arm.last_move is None else self.arm.last_move
+        chw = apply(img.transpose(2, 0, 1)[None], self.faults, self.gains, np.array([move]), self.rng)
+        return np.ascontiguousarray(chw[0].transpose(1, 2, 0))
 
 
-FAULTS = {"blur_px": 6.0, "white_balance": 0.15, "exposure": 0.25, "noise": 6.0}
 ARM_ERRORS = {"sway_cm": 0.5, "drift_cm": (0.3, -0.2)}
 
 
@@ -244,7 +231,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
     finals, paths = [], []
     for start in starts:
         arm = SimulatedArm(scene, np.asarray(start, dtype=np.float64), rng=rng, **(ARM_ERRORS if faults else {}))
-        cam = SimulatedCamera(arm, scenario.view_cm, rng=rng, **(FAULTS if faults else {}))
+        cam = SimulatedCamera(arm, scenario.view_cm, rng=rng, faults=PRESETS["faults" if faults else "none"])
         cam.new_approach()
         controller.reset()
         path = [arm.position_px.copy()]

@@ -23,6 +23,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .camera import Camera
 from .scene import PanelScene, builtin_panel
 
@@ -154,7 +155,9 @@ class PanelTask:
     distance outside it, down to ``-final_reward_scale``.
     """
 
-    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random"):
+    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random",
+                 faults: CameraFaults = PRESETS["none"]):
+        self.faults = faults
         self.start_list = None
         if not isinstance(start, str):
             # An explicit list of starts [M, 2] px, walked in order like the grid.
@@ -175,6 +178,9 @@ class PanelTask:
         self.grid_cursor = 0
         self.positions = np.zeros((num_envs, 2))
         self.steps = np.zeros(num_envs, dtype=np.int64)
+        # Camera faults (training augmentation): per-approach gains, and each env's last move.
+        self.gains = np.ones((num_envs, camera.channels + 1))
+        self.moves = np.full(num_envs, -1)
 
     # ---------------------------------------------------------------- queries
     def distance_px(self, positions: np.ndarray | None = None) -> np.ndarray:
@@ -185,8 +191,13 @@ class PanelTask:
         w, h = self.scene.size_px
         return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
 
-    def observe(self) -> np.ndarray:
-        return self.camera.observe(self.positions)
+    def observe(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Observations ``[N, C, H, W]`` uint8; with camera faults, ``rng`` draws their noise."""
+        if not self.faults.any:
+            return self.camera.observe(self.positions)
+        jitter = rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), self.positions.shape)
+        obs = self.camera.observe(self.positions + jitter)
+        return apply(obs, self.faults, self.gains, self.moves, rng)
 
     def info(self) -> dict[str, np.ndarray]:
         d = self.distance_px()
@@ -214,9 +225,12 @@ class PanelTask:
             todo = todo[self.distance_px(out[todo]) < self.radius_px]
         return out
 
-    def reset(self, mask: np.ndarray, starts: np.ndarray) -> None:
+    def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None) -> None:
         self.positions[mask] = starts
         self.steps[mask] = 0
+        self.moves[mask] = -1
+        if self.faults.any:
+            self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Move every env by its action; returns ``(reward, terminated, truncated)``, each ``[N]``."""
@@ -226,6 +240,7 @@ class PanelTask:
         if (actions < 0).any() or (actions > 3).any():
             raise ValueError(f"actions must be integers in [0, 4), got {actions!r}")
         before = self.distance_px()
+        self.moves = actions.copy()
         self.positions = self.positions + _MOVES[actions] * self.step_px
         self.steps += 1
         after = self.distance_px()
@@ -238,14 +253,18 @@ class PanelTask:
         return reward, terminated, truncated
 
 
-def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides) -> PanelTask:
+def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment="none") -> PanelTask:
+    if isinstance(augment, str):
+        if augment not in PRESETS:
+            raise ValueError(f"augment must be one of {sorted(PRESETS)} or a CameraFaults, got {augment!r}")
+        augment = PRESETS[augment]
     scenario = scenario_from(scenario, **scenario_overrides)
     if scene is None:
         scene = builtin_panel()
     elif not isinstance(scene, PanelScene):
         raise ValueError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
     camera = Camera(scene, scenario.view_cm, out_size=obs_size, grey=grey)
-    return PanelTask(scene, scenario, num_envs, camera, start=start)
+    return PanelTask(scene, scenario, num_envs, camera, start=start, faults=augment)
 
 
 class _TaskViews:
@@ -289,10 +308,11 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, scenario: str | Scenario = "far", scene: PanelScene | None = None, start: str = "random",
-                 obs_size: int = 40, grey: bool = False, render_mode: str | None = None, **scenario_overrides):
+                 obs_size: int = 40, grey: bool = False, render_mode: str | None = None, augment="none",
+                 **scenario_overrides):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides)
+        self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
         self.action_space = spaces.Discrete(4)
@@ -304,16 +324,17 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
             start = np.asarray(options["start_px"], dtype=np.float64).reshape(1, 2)
         else:
             start = self.task.draw_starts(1, self.np_random)
-        self.task.reset(np.ones(1, bool), start)
-        return self.task.observe()[0], _unbatch(self.task.info())
+        self.task.reset(np.ones(1, bool), start, self.np_random)
+        return self.task.observe(self.np_random)[0], _unbatch(self.task.info())
 
     def step(self, action):
         reward, terminated, truncated = self.task.step(np.array([int(action)]))
-        return self.task.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), _unbatch(self.task.info())
+        obs = self.task.observe(self.np_random)[0]
+        return obs, float(reward[0]), bool(terminated[0]), bool(truncated[0]), _unbatch(self.task.info())
 
     def render(self):
         if self.render_mode == "rgb_array":
-            obs = self.task.observe()[0]
+            obs = self.task.camera.observe(self.task.positions)[0]
             return np.repeat(np.repeat(obs.transpose(1, 2, 0), 4, 0), 4, 1).repeat(3 // obs.shape[0], axis=2)
         return None
 
@@ -340,13 +361,13 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
 
     def __init__(self, num_envs: int = 8, scenario: str | Scenario = "far", scene: PanelScene | None = None,
                  start: str = "random", obs_size: int = 40, grey: bool = False,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, **scenario_overrides):
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, augment="none", **scenario_overrides):
         modes = {"disabled": AutoresetMode.DISABLED, "same_step": AutoresetMode.SAME_STEP}
         mode = modes.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
         if mode not in modes.values():
             raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
         self.autoreset_mode = mode
-        self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides)
+        self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment)
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
@@ -373,20 +394,20 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
                 raise ValueError(f"start_px must have {int(mask.sum())} rows (one per env reset), got {len(starts)}")
         else:
             starts = self.task.draw_starts(int(mask.sum()), self.np_random)
-        self.task.reset(mask, starts)
-        return self.task.observe(), self.task.info()
+        self.task.reset(mask, starts, self.np_random)
+        return self.task.observe(self.np_random), self.task.info()
 
     def step(self, actions):
         reward, terminated, truncated = self.task.step(np.asarray(actions).astype(np.int64).reshape(self.num_envs))
-        obs, info = self.task.observe(), self.task.info()
+        obs, info = self.task.observe(self.np_random), self.task.info()
         ended = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             final_obs = np.empty(self.num_envs, dtype=object)
             final_info = {k: v.copy() for k, v in info.items()}
             for i in np.flatnonzero(ended):
                 final_obs[i] = obs[i]
-            self.task.reset(ended, self.task.draw_starts(int(ended.sum()), self.np_random))
-            obs, info = self.task.observe(), self.task.info()
+            self.task.reset(ended, self.task.draw_starts(int(ended.sum()), self.np_random), self.np_random)
+            obs, info = self.task.observe(self.np_random), self.task.info()
             info.update(final_obs=final_obs, _final_obs=ended, final_info=final_info, _final_info=ended)
         return obs, reward, terminated, truncated, info
 
@@ -404,6 +425,7 @@ def make_env(
     device: str = "cpu",
     seed: int | None = None,
     window: int | None = None,
+    augment="none",
     **scenario_overrides,
 ):
     """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
@@ -418,6 +440,8 @@ def make_env(
             so a sigma-delta network sees no change before the first move.
             ``"variable"``: single frames ``[C, H, W]`` and an ``"is_init"`` flag
             (``InitTracker``), for a policy that carries its own state.
+        augment: camera faults applied to every observation (``"none"``, ``"faults"`` or a
+            :class:`~armnet_rl.augment.CameraFaults`): training augmentation.
         window: variable mode only: also keep the last ``window`` frames under ``"frames"``
             ``[window, C, H, W]`` (same padding as the fixed mode), so that a learner can
             re-run the stateful policy from zero on what it saw (see ``armnet_rl.agent``).
@@ -434,7 +458,7 @@ def make_env(
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
     vec = PanelCenteringVectorEnv(num_envs, scenario, scene, start=start, obs_size=obs_size, grey=grey,
-                                  autoreset_mode=AutoresetMode.DISABLED, **scenario_overrides)
+                                  autoreset_mode=AutoresetMode.DISABLED, augment=augment, **scenario_overrides)
     base = GymWrapper(vec, device=device)
     base.set_info_dict_reader(default_info_dict_reader(
         ["distance_cm", "success", "position_px"],

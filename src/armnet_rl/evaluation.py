@@ -73,7 +73,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     with counter_ctx as counter:
         for lo in range(0, n, batch):
             chunk = starts[lo : lo + batch]
-            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk)
+            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo)
             if hasattr(qnet, "make_tensordict_primer"):
                 env.append_transform(qnet.make_tensordict_primer())
             td = env.reset()

@@ -109,7 +109,7 @@ def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
         "collector": p.collector.state_dict(),
         "carrier": p.collector._carrier.clone(),
         "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
-                 "rng": vec.np_random.bit_generator.state},
+                 "gains": task.gains.copy(), "moves": task.moves.copy(), "rng": vec.np_random.bit_generator.state},
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
     }
@@ -163,6 +163,7 @@ def restore(p: Parts, payload: dict, run_dir: Path) -> int:
     task, vec = _task(p.env), _vector_env(p.env)
     t = payload["task"]
     task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
+    task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         p.agent.buffer.loads(run_dir / "checkpoints" / payload["buffer_dir"])
@@ -351,7 +352,8 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
     out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
                threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
                input_threshold=float(cfg.model.input_threshold) if cfg.model.kind == "sigma_delta" else None,
-               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}")
+               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}", augment=cfg.env.augment,
+               eval_augment=cfg.eval.augment)
     return out
 
 

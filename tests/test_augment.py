@@ -1,0 +1,59 @@
+"""Camera faults: each augmentation does what it says, and the env applies them when asked."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from armnet_rl.augment import PRESETS, CameraFaults, apply, draw_gains, motion_blur
+from armnet_rl.envs import PanelCenteringVectorEnv
+
+
+def _frames(n=4, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (n, 3, 40, 40), dtype=np.uint8)
+
+
+def test_no_faults_is_the_identity():
+    f = _frames()
+    assert apply(f, CameraFaults(), np.ones((4, 4)), np.full(4, -1), np.random.default_rng(0)) is f
+
+
+def test_motion_blur_runs_along_the_move_only():
+    f = _frames(2).astype(np.float32)
+    out = motion_blur(f, np.array([2, 0]), 2)  # left: horizontal blur; up: vertical blur
+    # Horizontal blur keeps column means' spread in rows... check directly against a box filter.
+    row = np.pad(f[0, 0, 5], 2, mode="edge")
+    assert np.allclose(out[0, 0, 5], np.convolve(row, np.ones(5) / 5, mode="valid"), atol=1e-4)
+    col = np.pad(f[1, 1, :, 7], 2, mode="edge")
+    assert np.allclose(out[1, 1, :, 7], np.convolve(col, np.ones(5) / 5, mode="valid"), atol=1e-4)
+    assert np.array_equal(motion_blur(f, np.array([-1, -1]), 2), f)  # no move, no blur
+
+
+def test_gains_and_contrast_and_noise():
+    rng = np.random.default_rng(0)
+    flat = np.full((3, 3, 40, 40), 100, np.uint8)
+    g = draw_gains(rng, 3, 3, CameraFaults(white_balance=0.2, exposure=0.3, contrast=0.5))
+    assert g.shape == (3, 4) and (np.abs(g[:, :3] - 1) <= 0.2 * 1.3 + 0.3 + 1e-9).all()
+    out = apply(flat, CameraFaults(white_balance=0.2, exposure=0.3), g, np.full(3, -1), rng)
+    assert np.allclose(out[:, :, 0, 0], np.rint(100 * g[:, :3]))  # a flat image only sees the gains
+    noisy = apply(flat, CameraFaults(noise=5.0), np.ones((3, 4)), np.full(3, -1), rng)
+    assert 3.5 < noisy.astype(float).std() < 6.5
+    with pytest.raises(ValueError, match="white_balance must be < 1"):
+        CameraFaults(white_balance=1.5)
+    with pytest.raises(ValueError, match="noise must be a number >= 0"):
+        CameraFaults(noise=-1.0)
+
+
+def test_env_with_faults_differs_from_clean_and_keeps_the_dynamics(small_scene):
+    starts = np.array([[300.0, 300.0], [900.0, 700.0]])
+    clean = PanelCenteringVectorEnv(2, scene=small_scene)
+    faulty = PanelCenteringVectorEnv(2, scene=small_scene, augment="faults")
+    oc, _ = clean.reset(seed=0, options={"start_px": starts})
+    of, _ = faulty.reset(seed=0, options={"start_px": starts})
+    assert oc.shape == of.shape and not np.array_equal(oc, of)
+    a = np.array([1, 3])
+    c, f = clean.step(a), faulty.step(a)
+    assert np.array_equal(c[1], f[1]) and np.array_equal(c[4]["position_px"], f[4]["position_px"])
+    assert faulty.task.moves.tolist() == [1, 3]
+    with pytest.raises(ValueError, match="augment must be one of"):
+        PanelCenteringVectorEnv(2, scene=small_scene, augment="rain")
+    assert PRESETS["faults"].any and not PRESETS["none"].any
