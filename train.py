@@ -10,7 +10,6 @@ Bad configuration values exit with code 2 and one line on stderr.
 """
 from __future__ import annotations
 
-import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig

@@ -11,7 +11,7 @@ import torch
 
 from armnet_rl.augment import CameraFaults
 from armnet_rl.deploy import ArmController, SimulatedArm, SimulatedCamera, edge_starts, run_protocol
-from test_training import ROOT, SMALL, make_cfg, photo  # noqa: F401  (fixture)
+from test_training import ROOT, SMALL, make_cfg
 
 
 @pytest.fixture(scope="module")

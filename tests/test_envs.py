@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-import armnet_rl  # noqa: F401  (registers the env)
+import armnet_rl  # noqa: F401  (importing registers the env)
 from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env, scenario_from
 
 UP, DOWN, LEFT, RIGHT = range(4)

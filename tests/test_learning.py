@@ -9,7 +9,6 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import OneHot
 from torchrl.modules import EGreedyModule
 
-from armnet_rl import agent as A
 from armnet_rl.envs import grid_starts, scenario_from
 from armnet_rl.evaluation import evaluate, select_starts
 from armnet_rl.scene import builtin_panel

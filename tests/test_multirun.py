@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from test_training import SMALL, _cli, photo  # noqa: F401  (fixture)
+from test_training import SMALL, _cli
 
 
 def test_multirun_grid_and_summary(tmp_path, photo):

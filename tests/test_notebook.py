@@ -1,12 +1,10 @@
 """The analysis notebook runs, top to bottom, on a tiny run made here."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import nbformat
 from nbclient import NotebookClient
 
-from test_training import ROOT, SMALL, make_cfg, photo  # noqa: F401  (fixture)
+from test_training import ROOT, SMALL, make_cfg
 
 
 def test_analysis_notebook_executes_on_a_tiny_run(tmp_path, photo):

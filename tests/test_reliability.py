@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_training import ROOT, SMALL, make_cfg, photo  # noqa: F401  (fixture)
+from test_training import ROOT, SMALL, make_cfg
 
 RUN = ["model=ann", "seq=fixed", "train.frames=800", *SMALL, "train.checkpoint_every_frames=80"]
 KEYS = ("success_rate", "mean_error_cm", "median_error_cm", "mean_steps", "frames")

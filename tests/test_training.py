@@ -7,15 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 import torch
-import yaml
 from hydra import compose, initialize_config_dir
 
 from armnet_rl.config import register
-from armnet_rl.scene import builtin_panel
 
 ROOT = Path(__file__).resolve().parents[1]
 register()
@@ -26,17 +22,6 @@ SMALL = [
     "optim.frames_per_update=20", "eval.starts=24", "eval.every_frames=160", "eval.periodic_starts=8",
     "eval.batch=24", "train.checkpoint_every_frames=160", "progress=false", "buffer.batch_size=16",
 ]
-
-
-@pytest.fixture(scope="module")
-def photo(tmp_path_factory):
-    """The built-in panel at 1/5 scale written as a photo + annotation (also tests that path)."""
-    d = tmp_path_factory.mktemp("photo")
-    scene = builtin_panel(width_px=1360, height_px=1080, px_per_cm=20.0, pad_px=400)
-    cv2.imwrite(str(d / "panel.png"), cv2.cvtColor(scene.image, cv2.COLOR_RGB2BGR))
-    (d / "panel.yaml").write_text(yaml.safe_dump(
-        {"target_px": list(scene.target_px), "px_per_cm": 20.0, "pad_px": 400}))
-    return [f"env.scene.image={d / 'panel.png'}", f"env.scene.annotation={d / 'panel.yaml'}"]
 
 
 def make_cfg(*overrides):
@@ -54,7 +39,7 @@ def run_cfg(cfg, run_dir, **kw):
 @pytest.mark.parametrize("seq", ["fixed", "variable"])
 def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, seq):
     cfg = make_cfg(f"model={model}", f"seq={seq}", "train.frames=320", *SMALL, *photo)
-    summary = run_cfg(cfg, tmp_path)
+    run_cfg(cfg, tmp_path)
     for name in ("metrics.csv", "eval.json", "final_positions.png", "checkpoints/last.pt"):
         assert (tmp_path / name).is_file(), name
     ev = json.loads((tmp_path / "eval.json").read_text())
@@ -74,6 +59,14 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     assert float(last["loss"]) > 0 and int(last["updates"]) == 4 * 4
     ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
     assert ck["frames"] == 320 and ck["model_kind"] == model and not list((tmp_path / "checkpoints").glob(".*tmp"))
+    # The final evaluation used the weights that did best on the validation starts.
+    evals = [dict(zip(header, r.split(","))) for r in rows[1:]]
+    evals = [(float(r["success_rate"]), -float(r["mean_final_distance_cm"]), int(r["frames"])) for r in evals
+             if r["success_rate"]]
+    best_frames = max(evals, key=lambda e: (e[0], e[1], -e[2]))[2]
+    assert ev["selected"]["frames"] == best_frames and ev["selected"]["validation_success_rate"] == max(evals)[0]
+    best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)
+    assert best["frames"] == best_frames
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo):

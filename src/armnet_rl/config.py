@@ -111,7 +111,8 @@ class ExplorationConfig:
 class EvalConfig:
     starts: Optional[int] = None  # final evaluation: a subsample of the grid; None: all starts
     every_frames: int = 10_000  # periodic evaluation period (0: only at the end)
-    periodic_starts: int = 256  # starts of each periodic evaluation
+    periodic_starts: int = 256  # random starts (a fixed validation set, not grid points) of each periodic evaluation
+    select_best: bool = True  # the final evaluation uses the weights that did best on the validation set
     batch: int = 1024  # starts evaluated together
     augment: str = "none"  # camera faults during evaluation: none | faults
 

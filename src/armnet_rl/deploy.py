@@ -73,7 +73,7 @@ class ArmController:
 
     def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu"):
         from .qnet import make_qnet
-        from .reevaluate import load_run
+        from .reevaluate import load_run, trained_weights
 
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
@@ -87,7 +87,7 @@ class ArmController:
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
                               threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len)
         try:
-            self.qnet.net.load_state_dict(payload["model"])
+            self.qnet.net.load_state_dict(trained_weights(Path(run), cfg, payload))
         except (RuntimeError, KeyError) as exc:
             raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {str(exc).splitlines()[0]}") from None
         self.qnet.net.to(device).eval()

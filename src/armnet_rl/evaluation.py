@@ -79,7 +79,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             td = env.reset()
             finished = torch.zeros(len(chunk), dtype=torch.bool)
             for _ in range(scenario.max_steps):
-                td = actor(td)
+                td = _act_on_unfinished(actor, td, finished)
                 out, td = env.step_and_maybe_reset(td)
                 nxt = out["next"]
                 done = nxt["done"].reshape(-1)
@@ -112,6 +112,22 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     }
     result.update(_activity_fields(activity, qnet))
     return result
+
+
+def _act_on_unfinished(actor, td, finished: torch.Tensor):
+    """Run the policy only for the episodes still going: finished envs are never looked at
+    again, so their (auto-reset) steps need no network pass. Their action is a zero vector."""
+    if not finished.any():
+        return actor(td)
+    active = ~finished
+    sub = actor(td[active])
+    out = td.clone(False)
+    for key in sub.keys(True, True):
+        if key not in out.keys(True, True):
+            value = sub.get(key)
+            out.set(key, torch.zeros((td.shape[0], *value.shape[1:]), dtype=value.dtype, device=value.device))
+    out[active] = sub
+    return out
 
 
 def _activity_fields(activity: dict | None, qnet) -> dict:

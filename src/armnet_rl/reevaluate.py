@@ -52,6 +52,20 @@ def load_run(run: Path, dotlist: list[str] | None = None):
     return cfg, payload
 
 
+def trained_weights(run: Path, cfg, payload: dict) -> dict:
+    """The weights a run reports on: ``best.pt`` (selected on validation starts) if the run
+    selected one, else the last checkpoint's."""
+    best = run / "checkpoints" / "best.pt"
+    if cfg.eval.select_best and best.is_file():
+        try:
+            import torch
+
+            return torch.load(best, map_location="cpu", weights_only=False)["model"]
+        except Exception:
+            raise RunError(f"{str(best)!r} is not a readable checkpoint; delete it to use last.pt") from None
+    return payload["model"]
+
+
 def reevaluate(argv: list[str]) -> dict:
     import torch
 
@@ -66,7 +80,7 @@ def reevaluate(argv: list[str]) -> dict:
     actor, qnet = A.make_actor(cfg, probe.action_spec)
     probe.close()
     try:
-        qnet.net.load_state_dict(payload["model"])
+        qnet.net.load_state_dict(trained_weights(run, cfg, payload))
     except (RuntimeError, KeyError) as exc:
         raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {str(exc).splitlines()[0]}") from None
     scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))

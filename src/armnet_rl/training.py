@@ -55,6 +55,9 @@ class Parts:
     collector: object
     agent: A.Agent
     exclude: list = field(default_factory=list)
+    # The weights that did best on the validation starts so far: {"frames", "success_rate",
+    # "mean_error_cm", "model"}; None before the first periodic evaluation.
+    best: dict | None = None
 
 
 def seed_everything(seed: int) -> None:
@@ -112,6 +115,7 @@ def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
                  "gains": task.gains.copy(), "moves": task.moves.copy(), "rng": vec.np_random.bit_generator.state},
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
+        "best": p.best,
     }
     if p.cfg.train.checkpoint_buffer:
         name = f"buffer-{frames}"
@@ -121,17 +125,22 @@ def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
         shutil.rmtree(ckdir / name, ignore_errors=True)
         os.replace(tmp, ckdir / name)
         payload["buffer_dir"] = name
-    tmp = ckdir / ".last.pt.tmp"
-    with open(tmp, "wb") as f:
-        torch.save(payload, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, ckdir / "last.pt")
+    _save_atomic(payload, ckdir / "last.pt")
     # Older buffers go only once last.pt points past them.
     for old in ckdir.glob("buffer-*"):
         if old.name != payload["buffer_dir"]:
             shutil.rmtree(old, ignore_errors=True)
     return ckdir / "last.pt"
+
+
+def _save_atomic(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -167,6 +176,7 @@ def restore(p: Parts, payload: dict, run_dir: Path) -> int:
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         p.agent.buffer.loads(run_dir / "checkpoints" / payload["buffer_dir"])
+    p.best = payload.get("best")
     r = payload["rng"]
     torch.set_rng_state(r["torch"])
     np.random.set_state(r["numpy"])
@@ -273,9 +283,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     metrics = Metrics(cfg, run_dir, frames if payload else None)
     budget = cfg.train.frames
     n_updates = A.updates_per_batch(cfg)
-    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
-    grid = grid_starts(p.scene, scenario)
-    periodic_starts = select_starts(grid, cfg.eval.periodic_starts)
+    periodic_starts = validation_starts(p, cfg)
     next_eval = _next_multiple(frames, cfg.eval.every_frames)
     next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
     stop = _Stop()
@@ -306,6 +314,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                 res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
                 row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
                            event_rate=res["event_rate"])
+                keep_if_best(p, res, frames)
                 last = res
             metrics.log(row)
             if interrupt_at is not None and frames >= interrupt_at:
@@ -330,13 +339,44 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     return finish(cfg, p, run_dir, frames, time.perf_counter() - t0)
 
 
+def validation_starts(p: Parts, cfg) -> np.ndarray:
+    """The periodic evaluation's starts: uniform over the panel, fixed by the seed, off the grid.
+
+    Model selection on them does not look at the grid that the final evaluation reports on.
+    """
+    rng = np.random.default_rng([cfg.seed, 12345])
+    w, h = p.scene.size_px
+    return np.floor(rng.uniform((0, 0), (w, h), (cfg.eval.periodic_starts, 2))) + 0.5
+
+
+def keep_if_best(p: Parts, res: dict, frames: int) -> None:
+    """Remember the weights if they beat the best validation result (success, then error)."""
+    score = (res["success_rate"], -res["mean_error_cm"])
+    if p.best is None or score > (p.best["success_rate"], -p.best["mean_error_cm"]):
+        p.best = {"frames": frames, "success_rate": res["success_rate"], "mean_error_cm": res["mean_error_cm"],
+                  "model": {k: v.detach().clone() for k, v in p.qnet.net.state_dict().items()}}
+
+
 def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> dict:
-    """The final evaluation over the grid: ``eval.json`` and ``final_positions.png``."""
+    """The final evaluation over the grid: ``eval.json`` and ``final_positions.png``.
+
+    With ``eval.select_best`` it evaluates the weights that did best on the validation starts
+    (the network is left with them, and ``checkpoints/best.pt`` holds them).
+    """
     scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
     starts = select_starts(grid_starts(p.scene, scenario), cfg.eval.starts)
+    selected = {"frames": int(frames), "rule": "last"}
+    if cfg.eval.select_best and p.best is not None:
+        p.qnet.net.load_state_dict(p.best["model"])
+        selected = {"frames": int(p.best["frames"]), "rule": "best on validation starts",
+                    "validation_success_rate": p.best["success_rate"],
+                    "validation_mean_error_cm": p.best["mean_error_cm"]}
+        _save_atomic({"model": p.best["model"], **selected, "model_kind": cfg.model.kind},
+                     run_dir / "checkpoints" / "best.pt")
     t0 = time.perf_counter()
     res = evaluate(cfg, p.actor, p.qnet, p.scene, starts)
     summary = eval_summary(cfg, res, frames)
+    summary["selected"] = selected
     summary["train_time_s"] = round(train_time_s, 2)
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)

@@ -35,7 +35,6 @@ def main(argv: list[str]) -> dict:
     if args.num_envs < 1 or args.steps < 1:
         parser.error(f"--num-envs and --steps must be >= 1, got {args.num_envs} and {args.steps}")
 
-    import torch
 
     from ..camera import Camera
     from ..envs import PanelCenteringVectorEnv, make_env
