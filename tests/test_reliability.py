@@ -163,6 +163,12 @@ def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo):
     _cli_fails(["evaluate.py", f"run={run_dir}"], "not a readable checkpoint", tmp_path)
     torch.save({"weights": 1}, last)
     _cli_fails(["evaluate.py", f"run={run_dir}"], "not an armnet_rl checkpoint", tmp_path)
+    # A truncated best.pt (the weights the run reports on) is refused too.
+    last.write_bytes(data)
+    best = run_dir / "checkpoints" / "best.pt"
+    best.write_bytes(best.read_bytes()[:100])
+    _cli_fails(["evaluate.py", f"run={run_dir}"], "best.pt' is not a readable checkpoint", tmp_path)
+    best.unlink()
     # A checkpoint of another model kind under a run whose weights are then loaded.
     ck = torch.load(io_bytes(data), weights_only=False)
     ck["config"]["model"]["kind"] = "sigma_delta"
