@@ -96,3 +96,11 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
     r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "not a directory" in r.stderr
+
+
+def test_controller_latency_bench_runs():
+    from armnet_rl.bench.deploy_bench import main
+
+    out = main(["--steps", "5", "--frame", "120", "160"])
+    for kind in ("ann", "sigma_delta"):
+        assert 0 < out[kind]["ms_per_step_median"] < 1000 and out[kind]["ms_preprocess"] > 0

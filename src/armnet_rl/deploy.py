@@ -72,12 +72,24 @@ class ArmController:
     """
 
     def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu"):
-        from .qnet import make_qnet
         from .reevaluate import load_run, trained_weights
+
+        cfg, payload = load_run(Path(run))
+        self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device)
+
+    @classmethod
+    def from_weights(cls, cfg, weights: dict | None, max_steps: int = 10, bgr: bool = False,
+                     device: str = "cpu") -> "ArmController":
+        """A controller from a config and an ArmNet ``state_dict`` (None: untrained, for benchmarks)."""
+        self = cls.__new__(cls)
+        self._setup(cfg, weights, max_steps, bgr, device)
+        return self
+
+    def _setup(self, cfg, weights, max_steps, bgr, device) -> None:
+        from .qnet import make_qnet
 
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
-        cfg, payload = load_run(Path(run))
         self.cfg = cfg
         self.max_steps = max_steps
         self.bgr = bool(bgr)
@@ -86,10 +98,11 @@ class ArmController:
         m = cfg.model
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
                               threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len)
-        try:
-            self.qnet.net.load_state_dict(trained_weights(Path(run), cfg, payload))
-        except (RuntimeError, KeyError) as exc:
-            raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {str(exc).splitlines()[0]}") from None
+        if weights is not None:
+            try:
+                self.qnet.net.load_state_dict(weights)
+            except (RuntimeError, KeyError) as exc:
+                raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {str(exc).splitlines()[0]}") from None
         self.qnet.net.to(device).eval()
         self.device = device
         self.reset()
