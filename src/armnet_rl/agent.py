@@ -124,7 +124,7 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
         scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
     )
     if cfg.train.compile:
-        qnet.net = torch.compile(qnet.net)
+        qnet.net.compile()  # in place: the state_dict keeps its names
     actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
     return actor.to(cfg.device), qnet
 
@@ -222,7 +222,7 @@ class Agent:
         return int(sum(t.numel() * t.element_size() for t in one.values(True, True)))
 
     def update(self) -> dict[str, float]:
-        """One optimisation step on a prioritized sample; returns its loss and mean Q."""
+        """One optimisation step on a prioritized sample; returns its loss and gradient norm."""
         batch = self.buffer.sample().to(self.cfg.device)
         out = self.loss(batch)
         loss = out["loss"]

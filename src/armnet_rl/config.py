@@ -5,8 +5,9 @@ composes it with the groups ``env`` (far, close), ``model`` (sigma_delta, ann) a
 (fixed, variable). Hydra rejects unknown keys and wrong types when it composes; the checks
 that need values (budgets > 0, names from a list) are in :func:`validate`.
 
-Defaults are the paper's: threshold 0.5, Adam lr 0.01, weight decay 0, one optimisation per
-10 collected frames, a target copy every 50 optimisations, 5-frame sequences.
+Defaults follow the paper: threshold 0.5, weight decay 0, one optimisation per 10 collected
+frames, a target copy every 50 optimisations, 5-frame sequences; Adam's lr is 1e-3 (the paper's
+0.01 left the policy at chance level here) and double DQN is on (see README, Training).
 """
 from __future__ import annotations
 
@@ -191,6 +192,8 @@ def validate(cfg: DictConfig | Config) -> None:
         v = getattr(c.env, name)
         if v is not None:
             _positive(v, f"env.{name}")
+    if c.env.final_reward_scale is not None:
+        _positive(c.env.final_reward_scale, "env.final_reward_scale", allow_zero=True)
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
     if not 0 < c.loss.gamma <= 1:

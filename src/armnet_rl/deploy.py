@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from .augment import PRESETS, CameraFaults, apply, draw_gains
+from .cli import _one_line
 from .scene import PanelScene
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
@@ -97,12 +98,13 @@ class ArmController:
         self.grey = bool(cfg.env.grey)
         m = cfg.model
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
-                              threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len)
+                              threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len,
+                              learnable_threshold=m.learnable_threshold, scale_grad=m.scale_grad, tau_grad=m.tau_grad)
         if weights is not None:
             try:
                 self.qnet.net.load_state_dict(weights)
             except (RuntimeError, KeyError) as exc:
-                raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {str(exc).splitlines()[0]}") from None
+                raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {_one_line(exc)}") from None
         self.qnet.net.to(device).eval()
         self.device = device
         self.reset()
@@ -237,9 +239,10 @@ def edge_starts(scene: PanelScene, n: int = 8, margin_cm: float = 8.0) -> np.nda
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
     """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
+    from .agent import scenario_overrides
     from .envs import scenario_from
 
-    scenario = scenario_from(controller.cfg.env.scenario)
+    scenario = scenario_from(controller.cfg.env.scenario, **scenario_overrides(controller.cfg))
     rng = np.random.default_rng(seed)
     finals, paths = [], []
     for start in starts:

@@ -88,10 +88,11 @@ class Scenario:
     def __post_init__(self) -> None:
         for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                if name == "final_reward_scale" and v == 0:
-                    continue
-                raise ValueError(f"scenario {self.name!r}: {name} must be a number > 0, got {v!r}")
+            low = 0 if name == "final_reward_scale" else None  # 0 turns the final reward off
+            bad = isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            if bad or (v < 0 if low == 0 else v <= 0):
+                bound = ">= 0" if low == 0 else "> 0"
+                raise ValueError(f"scenario {self.name!r}: {name} must be a number {bound}, got {v!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
             raise ValueError(f"scenario {self.name!r}: max_steps must be an integer >= 1, got {self.max_steps!r}")
         if self.grid_spacing_cm is None and self.grid_shape is None:

@@ -81,7 +81,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             for _ in range(scenario.max_steps):
                 td = _act_on_unfinished(actor, td, finished)
                 out, td = env.step_and_maybe_reset(td)
-                nxt = out["next"]
+                nxt = out["next"].cpu()
                 done = nxt["done"].reshape(-1)
                 new = (done & ~finished).numpy()
                 if new.any():
@@ -119,7 +119,7 @@ def _act_on_unfinished(actor, td, finished: torch.Tensor):
     again, so their (auto-reset) steps need no network pass. Their action is a zero vector."""
     if not finished.any():
         return actor(td)
-    active = ~finished
+    active = ~finished.to(td.device)
     sub = actor(td[active])
     out = td.clone(False)
     for key in sub.keys(True, True):
@@ -218,7 +218,7 @@ def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
     actor.eval()
     data = env.rollout(scenario.max_steps, actor, break_when_any_done=True)
     env.close()
-    data = data[0]
+    data = data[0].cpu()
     obs = data["observation"]
     nxt = data["next", "observation"]
     if obs.ndim == 5:  # fixed mode: the newest frame of each stack

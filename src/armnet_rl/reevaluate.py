@@ -5,6 +5,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from .cli import _one_line
 from .config import Config, ConfigError, validate
 from .training import RunError, eval_summary, load_checkpoint, write_json
 
@@ -52,18 +53,23 @@ def load_run(run: Path, dotlist: list[str] | None = None):
     return cfg, payload
 
 
-def trained_weights(run: Path, cfg, payload: dict) -> dict:
+def trained_weights(run: Path, cfg, payload: dict, with_info: bool = False):
     """The weights a run reports on: ``best.pt`` (selected on validation starts) if the run
-    selected one, else the last checkpoint's."""
+    selected one, else the last checkpoint's. With ``with_info``, also which ones:
+    ``{"frames", "rule", ...}``."""
     best = run / "checkpoints" / "best.pt"
     if cfg.eval.select_best and best.is_file():
         try:
             import torch
 
-            return torch.load(best, map_location="cpu", weights_only=False)["model"]
+            data = torch.load(best, map_location="cpu", weights_only=False)
+            weights = data["model"]
         except Exception:
             raise RunError(f"{str(best)!r} is not a readable checkpoint; delete it to use last.pt") from None
-    return payload["model"]
+        info = {k: v for k, v in data.items() if k not in ("model", "model_kind")}
+    else:
+        weights, info = payload["model"], {"frames": int(payload["frames"]), "rule": "last"}
+    return (weights, info) if with_info else weights
 
 
 def reevaluate(argv: list[str]) -> dict:
@@ -79,15 +85,17 @@ def reevaluate(argv: list[str]) -> dict:
     probe = A.make_train_env(cfg, scene, num_envs=1)
     actor, qnet = A.make_actor(cfg, probe.action_spec)
     probe.close()
+    weights, selected = trained_weights(run, cfg, payload, with_info=True)
     try:
-        qnet.net.load_state_dict(trained_weights(run, cfg, payload))
+        qnet.net.load_state_dict(weights)
     except (RuntimeError, KeyError) as exc:
-        raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {str(exc).splitlines()[0]}") from None
+        raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {_one_line(exc)}") from None
     scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
     starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
     with torch.no_grad():
         res = evaluate(cfg, actor, qnet, scene, starts)
     summary = eval_summary(cfg, res, payload["frames"])
+    summary["selected"] = selected
     summary["run"] = str(run)
     write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}.json", summary)
     return summary

@@ -272,9 +272,12 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     payload = None
     if cfg.resume:
         payload = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-        # The run goes on with the config it was started with.
+        # The run goes on with the config it was started with (Hydra has just written the
+        # newly composed one into .hydra/: put the effective one back).
         cfg = OmegaConf.merge(cfg, payload["config"])
         cfg.resume = True
+        if (run_dir / ".hydra").is_dir():
+            OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
     validate(cfg)
     p = build(cfg, run_dir)
     frames = restore(p, payload, run_dir) if payload else 0
