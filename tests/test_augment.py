@@ -20,7 +20,7 @@ def test_no_faults_is_the_identity():
 def test_motion_blur_runs_along_the_move_only():
     f = _frames(2).astype(np.float32)
     out = motion_blur(f, np.array([2, 0]), 2)  # left: horizontal blur; up: vertical blur
-    # Horizontal blur keeps column means' spread in rows... check directly against a box filter.
+    # Each row (left move) or column (up move) equals a 5-px box filter with repeated edges.
     row = np.pad(f[0, 0, 5], 2, mode="edge")
     assert np.allclose(out[0, 0, 5], np.convolve(row, np.ones(5) / 5, mode="valid"), atol=1e-4)
     col = np.pad(f[1, 1, :, 7], 2, mode="edge")

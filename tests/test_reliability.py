@@ -52,7 +52,8 @@ def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo)
     # 1: kill while a checkpoint is being written (its temporary file or buffer dir exists).
     proc = _start(run_dir, photo_args=photo)
     writing = lambda: ck.is_dir() and any(p.name.startswith(".") for p in ck.iterdir())  # noqa: E731
-    caught = _wait_for(lambda: (ck / "last.pt").is_file() and writing(), proc)
+    # Catching the write window is best effort (it lasts milliseconds); the checks below hold either way.
+    _wait_for(lambda: (ck / "last.pt").is_file() and writing(), proc)
     proc.kill()
     proc.wait()
     assert (ck / "last.pt").is_file(), "the run ended before its first checkpoint"
@@ -70,7 +71,6 @@ def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo)
     assert proc.returncode == 0, err[-2000:]
     got = json.loads((run_dir / "eval.json").read_text())
     assert {k: got[k] for k in KEYS} == {k: expected[k] for k in KEYS}
-    assert caught or True  # catching the write window is best effort; the checks above hold either way
 
 
 def test_sigterm_writes_a_checkpoint_and_says_how_to_resume(tmp_path, photo):
