@@ -139,6 +139,18 @@ def test_state_dicts_load_across_kinds_both_ways():
         assert torch.equal(a, b)
 
 
+def test_the_relu_variant_has_relu_after_dense1_the_same_keys_and_a_he_init():
+    tanh, relu = ArmNet("sigma_delta"), ArmNet("sigma_delta", dense_activation="relu")
+    assert isinstance(tanh.layers.dense1.neuron.activation, torch.nn.Tanh)
+    assert isinstance(relu.layers.dense1.neuron.activation, torch.nn.ReLU)
+    assert list(tanh.state_dict()) == list(relu.state_dict())
+    std = relu.layers.dense1.synapse.weight.std().item() * 1764 ** 0.5
+    assert abs(std - 2 ** 0.5) < 0.02 and abs(tanh.layers.dense1.synapse.weight.std().item() * 1764 ** 0.5 - 5 / 3) < 0.02
+    relu.load_state_dict(tanh.state_dict())
+    frames = sliding_frames(T=2)
+    assert not torch.allclose(relu(frames)[0], tanh(frames)[0])  # same weights, another function
+
+
 def test_learnable_thresholds_are_the_only_extra_parameters():
     ann, sd = ArmNet("ann"), ArmNet("sigma_delta", threshold=0.5, learnable_threshold=True)
     result = sd.load_state_dict(ann.state_dict(), strict=False)
@@ -185,6 +197,7 @@ def test_the_ann_counts_nonzero_activations_with_every_frame_a_first_frame():
         (lambda: ArmNet("cnn"), None, "kind"),
         (lambda: ArmNet("ann", learnable_threshold=True), None, "learnable_threshold"),
         (lambda: ArmNet("ann", image_size=10), None, "image_size"),
+        (lambda: ArmNet("sigma_delta", dense_activation="sigmoid"), None, r"dense_activation .*'sigmoid'"),
         (lambda: ArmNet("ann"), torch.zeros(2, 3, 40, 40), r"frames must be \[B, T, 3, 40, 40\]"),
         (lambda: ArmNet("ann", in_channels=1), torch.zeros(1, 1, 3, 40, 40), "frames must be"),
         (lambda: ArmNet("ann"), torch.zeros(1, 1, 3, 40, 40, dtype=torch.int32), "uint8 or floating"),

@@ -67,7 +67,7 @@ def make_scene(cfg) -> PanelScene:
 def scenario_overrides(cfg) -> dict:
     e = cfg.env
     return dict(step_cm=e.step_cm, success_radius_cm=e.success_radius_cm, max_steps=e.max_steps,
-                final_reward_scale=e.final_reward_scale)
+                final_reward_scale=e.final_reward_scale, success_reward=e.success_reward)
 
 
 def needs_window(cfg) -> bool:
@@ -122,6 +122,7 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
         threshold=cfg.model.threshold, input_threshold=cfg.model.input_threshold,
         learnable_threshold=cfg.model.learnable_threshold,
         scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
+        dense_activation=cfg.model.dense_activation,
     )
     if cfg.train.compile:
         qnet.net.compile()  # in place: the state_dict keeps its names

@@ -45,6 +45,7 @@ class EnvConfig:
     success_radius_cm: Optional[float] = None
     max_steps: Optional[int] = None
     final_reward_scale: Optional[float] = None
+    success_reward: Optional[float] = None
     augment: str = "none"  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
     scene: SceneConfig = field(default_factory=SceneConfig)
 
@@ -60,6 +61,8 @@ class ModelConfig:
     learnable_threshold: bool = False
     scale_grad: float = 1.5
     tau_grad: float = 1.0
+    # After dense 100: tanh (the paper) | relu (the variant Lava-DL netx deploys; conf/model/sigma_delta_relu.yaml).
+    dense_activation: str = "tanh"
 
 
 @dataclass
@@ -170,6 +173,7 @@ def validate(cfg: DictConfig | Config) -> None:
     c = cfg
     _choice(c.env.scenario, "env.scenario", ("far", "close"))
     _choice(c.model.kind, "model.kind", ("sigma_delta", "ann"))
+    _choice(c.model.dense_activation, "model.dense_activation", ("tanh", "relu"))
     _choice(c.seq.mode, "seq.mode", ("fixed", "variable"))
     _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
     _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
@@ -192,8 +196,9 @@ def validate(cfg: DictConfig | Config) -> None:
         v = getattr(c.env, name)
         if v is not None:
             _positive(v, f"env.{name}")
-    if c.env.final_reward_scale is not None:
-        _positive(c.env.final_reward_scale, "env.final_reward_scale", allow_zero=True)
+    for name in ("final_reward_scale", "success_reward"):
+        if getattr(c.env, name) is not None:
+            _positive(getattr(c.env, name), f"env.{name}", allow_zero=True)
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
     if not 0 < c.loss.gamma <= 1:

@@ -2,7 +2,9 @@
 
 Layers (3x3 kernels, no padding; 40 x 40 input): conv 24 stride 2 (-> 19 x 19), conv 36
 stride 2 (-> 9 x 9), conv 36 stride 1 (-> 7 x 7), flatten 1764, dense 100, dense 4 (Q-values).
-ReLU after the convs, TanH after dense 100. 197,088 parameters, 1,612,120 MACs per RGB frame.
+ReLU after the convs, TanH after dense 100 (the paper's), or ReLU there too
+(``dense_activation="relu"``: the variant Lava-DL netx can deploy, whose sigma-delta neurons are
+ReLU only; see ``armnet_rl.export.export_netx``). 197,088 parameters, 1,612,120 MACs per RGB frame.
 
 ``ArmNet(kind="ann")`` and ``ArmNet(kind="sigma_delta", threshold=0.5)`` build the same modules
 (``layers.conv1.synapse.weight``, ...), so a ``state_dict`` loads from one kind into the other.
@@ -20,6 +22,7 @@ from torch import Tensor, nn
 from .sdnn import ActivityCounter, Conv, Dense, Flatten, Input, Output, State
 
 KINDS = ("ann", "sigma_delta")
+DENSE_ACTIVATIONS = ("tanh", "relu")
 
 
 class ArmNet(nn.Module):
@@ -35,6 +38,10 @@ class ArmNet(nn.Module):
         input_threshold: threshold of the input layer if it should differ; ``None``: ``threshold``.
         learnable_threshold: train one scalar threshold per delta encoder (sigma-delta only).
         scale_grad, tau_grad: the learnable threshold's surrogate gradient (paper: scale 1.5).
+        dense_activation: ``"tanh"`` (the paper) or ``"relu"`` after dense 100. With ReLU every
+            hidden activation is positively homogeneous, which the netx export needs. The
+            ``state_dict`` is the same either way, so weights load across, but a net trained
+            with one activation computes something else with the other.
 
     ``forward(frames, state=None, reset=None, *, counter=None) -> (q, new_state)``:
 
@@ -61,10 +68,13 @@ class ArmNet(nn.Module):
         learnable_threshold: bool = False,
         scale_grad: float = 1.5,
         tau_grad: float = 1.0,
+        dense_activation: str = "tanh",
     ):
         super().__init__()
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        if dense_activation not in DENSE_ACTIVATIONS:
+            raise ValueError(f"dense_activation must be one of {DENSE_ACTIVATIONS}, got {dense_activation!r}")
         if kind == "ann" and learnable_threshold:
             raise ValueError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
         if in_channels < 1:
@@ -76,6 +86,7 @@ class ArmNet(nn.Module):
         self.image_size = image_size
         self.n_actions = n_actions
         self.threshold = float(threshold)
+        self.dense_activation = dense_activation
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
         th_in = self.threshold if input_threshold is None else float(input_threshold)
 
@@ -89,7 +100,8 @@ class ArmNet(nn.Module):
         shape = (in_channels, image_size, image_size)
         for layer in layers.values():
             shape = layer.out_shape(shape)  # 1764 for 40 x 40 frames
-        layers["dense1"] = Dense(shape[0], 100, activation=nn.Tanh(), threshold=threshold, **delta)
+        dense_act = nn.Tanh() if dense_activation == "tanh" else nn.ReLU()
+        layers["dense1"] = Dense(shape[0], 100, activation=dense_act, threshold=threshold, **delta)
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
         self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
@@ -98,12 +110,14 @@ class ArmNet(nn.Module):
     def reset_parameters(self) -> None:
         """Variance-preserving init: normal weights of std ``gain / sqrt(fan_in)``, zero biases.
 
-        Gains: sqrt(2) before ReLU (He), 5/3 before TanH, 1 for the Q-values. Each layer's
+        Gains: sqrt(2) before ReLU (He; dense 1 too in the ReLU variant), 5/3 before TanH, 1 for
+        the Q-values. Each layer's
         activations then keep the size of its input. PyTorch's default init shrinks them about
         2.5x per layer, which leaves a sigma-delta net at threshold 0.5 dead at the start (no
         events past conv2, no gradient for the last weights). Both kinds share this init.
         """
-        gains = {"conv1": math.sqrt(2), "conv2": math.sqrt(2), "conv3": math.sqrt(2), "dense1": 5 / 3, "output": 1.0}
+        dense_gain = 5 / 3 if self.dense_activation == "tanh" else math.sqrt(2)
+        gains = {"conv1": math.sqrt(2), "conv2": math.sqrt(2), "conv3": math.sqrt(2), "dense1": dense_gain, "output": 1.0}
         for name, gain in gains.items():
             synapse = self.layers[name].synapse
             nn.init.normal_(synapse.weight, 0.0, gain / math.sqrt(synapse.weight[0].numel()))

@@ -272,6 +272,7 @@ def make_qnet(
     tau_grad: float = 1.0,
     max_len: int | None = 5,
     observation_key: str = "observation",
+    dense_activation: str = "tanh",
 ) -> FrameQNet | SigmaDeltaQNet:
     """Build ArmNet wrapped as a TensorDict Q-module writing ``"action_value"``.
 
@@ -281,7 +282,8 @@ def make_qnet(
             ANN uses the newest frame) or ``"variable"`` (observation ``[*B, C, H, W]``; the
             sigma-delta network carries its state in the TensorDict).
         in_channels, image_size, n_actions, threshold, input_threshold, learnable_threshold,
-            scale_grad, tau_grad: see ``ArmNet`` (the threshold arguments are ignored for the ANN).
+            scale_grad, tau_grad, dense_activation: see ``ArmNet`` (the threshold arguments are
+            ignored for the ANN; ``dense_activation`` applies to both kinds).
         max_len: variable sigma-delta mode only: reset the state after this many frames
             (``None``: only at ``is_init``).
 
@@ -294,7 +296,8 @@ def make_qnet(
     if seq not in SEQS:
         raise ValueError(f"seq must be one of {SEQS}, got {seq!r}")
     sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
-    net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, **(sd_args if kind == "sigma_delta" else {}))
+    net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,
+                 **(sd_args if kind == "sigma_delta" else {}))
     if kind == "sigma_delta" and seq == "variable":
         return SigmaDeltaQNet(net, max_len=max_len, observation_key=observation_key)
     return FrameQNet(net, seq, observation_key=observation_key)
