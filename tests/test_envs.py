@@ -61,11 +61,11 @@ def test_success_terminates_with_final_reward(small_scene):
     env = _env_at(small_scene, (4.0, 0.0))  # one step right of the target
     _, r, term, trunc, info = env.step(LEFT)
     assert term and not trunc and info["success"] and info["distance_cm"] < 1e-9
-    assert r == pytest.approx(1.0 + 5.0)  # distance 0: the whole bonus
-    env = _env_at(small_scene, (6.5, 0.0), success_radius_cm=3.0, final_reward_scale=2.0)
+    assert r == pytest.approx(1.0 + 5.0 + 10.0)  # distance 0: the whole final reward, and the success bonus
+    env = _env_at(small_scene, (6.5, 0.0), success_radius_cm=3.0, final_reward_scale=2.0, success_reward=0.5)
     _, r, term, _, info = env.step(LEFT)
     assert term and info["success"] and info["distance_cm"] == pytest.approx(2.5)
-    assert r == pytest.approx(1.0 + 2.0 * (1 - 2.5 / 3.0))  # scale * (1 - d / radius)
+    assert r == pytest.approx(1.0 + 2.0 * (1 - 2.5 / 3.0) + 0.5)  # scale * (1 - d / radius) + bonus
 
 
 def test_leaving_the_panel_terminates_without_success(small_scene):

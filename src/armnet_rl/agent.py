@@ -214,6 +214,18 @@ class Agent:
         self.buffer.sampler.beta = beta
         return beta
 
+    def anneal_lr(self, frames: int) -> float:
+        """Learning rate at ``frames`` collected: constant, or cosine from ``optim.lr`` to 0
+        over the budget. A function of the frame count, so a resumed run gets the same value."""
+        o = self.cfg.optim
+        lr = o.lr
+        if o.lr_schedule == "cosine":
+            frac = min(1.0, frames / max(1, self.cfg.train.frames))
+            lr = 0.5 * o.lr * (1.0 + math.cos(math.pi * frac))
+        for group in self.optim.param_groups:
+            group["lr"] = lr
+        return lr
+
     def bytes_per_transition(self) -> int:
         """Bytes one stored transition takes in the replay buffer (frames are uint8)."""
         storage = self.buffer.storage

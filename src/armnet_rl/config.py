@@ -99,6 +99,7 @@ class LossConfig:
 @dataclass
 class OptimConfig:
     lr: float = 0.001  # the paper: 0.01, which diverges here (see README, Training)
+    lr_schedule: str = "constant"  # constant | cosine (from lr down to 0 at train.frames)
     weight_decay: float = 0.0
     frames_per_update: int = 10  # one optimisation step per this many collected frames
     max_grad_norm: float = 10.0
@@ -178,6 +179,7 @@ def validate(cfg: DictConfig | Config) -> None:
     _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
     _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
     _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
+    _choice(c.optim.lr_schedule, "optim.lr_schedule", ("constant", "cosine"))
     _choice(c.env.augment, "env.augment", ("none", "faults"))
     _choice(c.eval.augment, "eval.augment", ("none", "faults"))
     for name in ("env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",

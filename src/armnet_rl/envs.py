@@ -73,6 +73,11 @@ class Scenario:
             (bounded, so that one far failure does not swamp the Q-targets). A bonus of this size (default 5, five
             moves' worth) is what makes entering the radius clearly better than circling
             just outside it, which the +1/-1 move rewards alone pay almost as well.
+        success_reward: a bonus added when the episode succeeds (default 10). Without it,
+            entering the radius near its edge pays almost nothing more than a two-move detour
+            (a gap of about 0.2 in Q), and greedy policies circled just outside the radius:
+            the ANN's validation success swung between 23% and 84%; with it, 99.6% of the
+            grid (see README, Training).
     """
 
     name: str
@@ -84,11 +89,12 @@ class Scenario:
     grid_spacing_cm: float | None = 1.0
     grid_shape: tuple[int, int] | None = None
     final_reward_scale: float = 5.0
+    success_reward: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale"):
+        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale", "success_reward"):
             v = getattr(self, name)
-            low = 0 if name == "final_reward_scale" else None  # 0 turns the final reward off
+            low = 0 if name in ("final_reward_scale", "success_reward") else None  # 0 turns the term off
             bad = isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
             if bad or (v < 0 if low == 0 else v <= 0):
                 bound = ">= 0" if low == 0 else "> 0"
@@ -251,6 +257,7 @@ class PanelTask:
         truncated = ~terminated & (self.steps >= self.scenario.max_steps)
         ended = terminated | truncated
         reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / self.radius_px, -1.0, 1.0)
+        reward[success] += self.scenario.success_reward
         return reward, terminated, truncated
 
 

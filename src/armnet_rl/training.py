@@ -36,7 +36,7 @@ __all__ = ["run", "RunError"]
 CHECKPOINT_VERSION = 1
 METRIC_FIELDS = [
     "frames", "updates", "time_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
-    "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate",
+    "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate", "lr",
 ]
 
 
@@ -306,6 +306,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
             row.update(batch_metrics(data))
             if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
                 row["beta"] = p.agent.anneal_beta(frames)
+                row["lr"] = p.agent.anneal_lr(frames)
                 losses = [p.agent.update()["loss"] for _ in range(n_updates)]
                 row["loss"] = float(np.mean(losses))
                 if not np.isfinite(row.get("mean_q", 0.0)):
