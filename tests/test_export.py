@@ -1,12 +1,22 @@
-"""Export round trips: ONNX of the ANN kind, checked with onnxruntime."""
+"""Export round trips: ONNX of the ANN kind (onnxruntime); netx of the sigma-delta ReLU kind, run
+by the fixed-point reference simulator on recorded episodes of the real task."""
 from __future__ import annotations
 
+import copy
+
+import h5py
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from armnet_rl.export import check_onnx, export_onnx
+from armnet_rl.camera import Camera
+from armnet_rl.envs import PanelTask, scenario_from
+from armnet_rl.export import NETX_LAYERS, check_onnx, export_netx, export_onnx, main, netx_reference, netx_scaling
 from armnet_rl.models import ArmNet
+from armnet_rl.netx_sim import NetxSim
+
+SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
 
 
 def test_onnx_export_matches_pytorch(tmp_path):
@@ -23,3 +33,244 @@ def test_onnx_export_matches_pytorch(tmp_path):
     sd.load_state_dict(net.state_dict())
     with pytest.raises(ValueError, match="kind='ann'"):
         export_onnx(sd, tmp_path / "sd.onnx")
+
+
+# ------------------------------------------------------------------------------ netx
+def _relu_net(**kw) -> ArmNet:
+    return ArmNet("sigma_delta", dense_activation="relu", threshold=0.5, input_threshold=0.5 / 255, **kw)
+
+
+def _oracle(task: PanelTask, positions: np.ndarray) -> np.ndarray:
+    """The move that closes the larger of the two offsets to the target (0 up, 1 down, 2 left, 3 right)."""
+    d = np.asarray(task.scene.target_px, float) - positions
+    return np.where(np.abs(d[:, 0]) > np.abs(d[:, 1]), np.where(d[:, 0] > 0, 3, 2), np.where(d[:, 1] > 0, 1, 0))
+
+
+@pytest.fixture(scope="module")
+def trained(small_scene):
+    """A ReLU sigma-delta net with decisive Q-values, and 40 greedy episodes it played.
+
+    A random net's Q-values are near ties, so any rounding flips its argmax. Supervised
+    training on the oracle move (300 Adam steps on single frames through the sigma-delta net,
+    about 7 s) gives a policy that centres and Q-values a margin apart; the test is about the
+    export, not about DQN. One thread: the two cores are shared and a net this small trains
+    faster without contention.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        scenario = scenario_from("far")
+        task = PanelTask(small_scene, scenario, 1, Camera(small_scene, scenario.view_cm), start="random")
+        rng = np.random.default_rng(0)
+        positions = rng.uniform((0, 0), small_scene.size_px, (4096, 2))
+        frames, labels = torch.from_numpy(task.camera.observe(positions)), torch.from_numpy(_oracle(task, positions))
+        torch.manual_seed(0)
+        net = _relu_net()
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        for _ in range(300):
+            idx = torch.randint(0, len(frames), (32,))
+            loss = F.cross_entropy(net(frames[idx][:, None])[0][:, 0], labels[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        net.eval()
+        episodes, successes = [], 0
+        with torch.no_grad():
+            for _ in range(40):
+                task.reset(np.ones(1, bool), task.draw_starts(1, rng))
+                state, seen = None, []
+                for _ in range(scenario.max_steps):
+                    seen.append(task.observe()[0])
+                    q, state = net(torch.from_numpy(seen[-1])[None, None], state)  # variable mode: state carried
+                    _, terminated, truncated = task.step(np.array([int(q[0, 0].argmax())]))
+                    if terminated[0] or truncated[0]:
+                        successes += bool(task.info()["success"][0])
+                        break
+                episodes.append(np.stack(seen))
+        yield net, episodes, successes
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _torch_q(net: ArmNet, episodes) -> np.ndarray:
+    """PyTorch's Q-values, every episode from the zero state with the state carried, ``[steps, 4]``."""
+    out = []
+    with torch.no_grad():
+        for frames in episodes:
+            state = None
+            for frame in frames:
+                q, state = net(torch.from_numpy(frame)[None, None], state)
+                out.append(q[0, 0].double().numpy())
+    return np.stack(out)
+
+
+def _sim_q(path, episodes) -> tuple[np.ndarray, NetxSim]:
+    sim = NetxSim(path)
+    out = []
+    for frames in episodes:
+        sim.reset()
+        out += [sim.step(frame) for frame in frames]
+    return np.stack(out), sim
+
+
+def test_netx_file_layout(tmp_path):
+    torch.manual_seed(0)
+    net = _relu_net()
+    with torch.no_grad():
+        for name in SYNAPSES:
+            net.layers[name].synapse.bias.normal_(0, 0.1)
+    path = export_netx(net, tmp_path / "armnet.h5")
+    scales = netx_scaling(net)
+    with h5py.File(path, "r") as f:
+        layers = f["layer"]
+        assert sorted(layers, key=int) == [str(i) for i in range(7)]
+        types = [layers[str(i)]["type"][0].decode() for i in range(7)]
+        assert types == ["input", "conv", "conv", "conv", "flatten", "dense", "dense"]
+        assert [layers[str(i)].attrs["armnet_layer"] for i in range(7)] == list(NETX_LAYERS)
+        shapes = [tuple(layers[str(i)]["shape"][()]) for i in range(7)]
+        assert shapes == [(3, 40, 40), (24, 19, 19), (36, 9, 9), (36, 7, 7), (1764, 1, 1), (100,), (4,)]
+        conv1 = layers["1"]
+        assert (conv1["inChannels"][()], conv1["outChannels"][()], conv1["groups"][()]) == (3, 24, 1)
+        assert [list(conv1[k][()]) for k in ("kernelSize", "stride", "padding", "dilation")] == [[3, 3], [2, 2], [0, 0], [1, 1]]
+        assert (layers["5"]["inFeatures"][()], layers["5"]["outFeatures"][()]) == (1764, 100)
+        for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
+            g = layers[str(i)]
+            w = g["weight"][()]
+            assert w.dtype == np.float32 and w.shape == tuple(net.layers[name].synapse.weight.shape)
+            assert np.all(w == np.round(w)) and np.all(w % 2 == 0) and w.min() >= -256 and w.max() <= 254
+            assert np.abs(w).max() == 254  # the largest weight uses the whole 8-bit range
+            k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
+            assert (k, c) == (scales[name]["weight_factor"], scales[name]["value_scale"])
+            assert np.abs(w / 64 / k - net.layers[name].synapse.weight.detach().numpy()).max() <= 1 / 64 / k + 1e-7
+            assert g["neuron/type"][0].decode() == "SDNN"
+            b = net.layers[name].synapse.bias.detach().double().numpy()
+            if name == "output":
+                assert "sigma_output" in g["neuron"] and "bias" not in g and "vThMant" not in g["neuron"]
+                assert np.allclose(g.attrs["armnet_host_bias"], b * c)
+            else:
+                assert "sigma_output" not in g["neuron"] and g["neuron/activation"][0].decode() == "relu"
+                assert g["neuron/vThMant"][()] == round(0.5 * c * 64)
+                assert np.array_equal(g["bias"][()], np.round(b * c * 64).astype(np.int32))
+        assert int(layers["0"]["neuron/vThMant"][()]) == 32  # 0.5 grey level x 64
+        assert (layers["0"]["weight"][()], layers["0"]["bias"][()]) == (32, 32)
+        assert f.attrs["armnet_q_scale"] == scales["output"]["value_scale"]
+    # The biases (random here, unlike a briefly trained net's) reach the simulator's Q-values.
+    frames = np.random.default_rng(0).integers(0, 256, (3, 3, 40, 40), dtype=np.uint8)
+    q_sim, _ = _sim_q(path, [frames])
+    np.testing.assert_allclose(q_sim, _torch_q(netx_reference(net), [frames]), atol=1e-4)
+
+
+def test_the_weight_scaling_changes_nothing_in_exact_arithmetic(trained):
+    """Scaled weights, biases, thresholds and input (unrounded, float64): every state is c_l times
+    the original's (so the same events fire), and the Q-values c_output times."""
+    net, episodes, _ = trained
+    frames = torch.from_numpy(np.concatenate(episodes[:3]))[None].double()  # one long sequence
+    ref = copy.deepcopy(net).double()
+    scaled = copy.deepcopy(net).double()
+    s = netx_scaling(net)
+    scaled.layers["input"].delta.threshold *= s["input"]["value_scale"]
+    with torch.no_grad():
+        for name in SYNAPSES:
+            syn = scaled.layers[name].synapse
+            syn.weight.mul_(s[name]["weight_factor"])
+            syn.bias.mul_(s[name]["value_scale"])
+            if name != "output":
+                scaled.layers[name].neuron.delta.threshold *= s[name]["value_scale"]
+        q, state = ref(frames / 255)
+        q_scaled, state_scaled = scaled(frames)  # float frames are taken as they are: grey levels
+    torch.testing.assert_close(q_scaled / s["output"]["value_scale"], q, rtol=1e-9, atol=1e-9)
+    for key, value in state.items():
+        layer = key.rsplit("_", 1)[0]
+        torch.testing.assert_close(state_scaled[key] / s[layer]["value_scale"], value, rtol=1e-9, atol=1e-9)
+    assert (state["dense1_ref"] != 0).any()  # the events reach the last hidden layer
+
+
+def test_the_simulator_reproduces_the_network_the_file_holds(trained, tmp_path):
+    """The file run in fixed point vs PyTorch with the file's 8-bit weights (``netx_reference``),
+    on the recorded episodes, state carried: the same action on >= 99% of steps."""
+    net, episodes, _ = trained
+    path = export_netx(net, tmp_path / "armnet.h5")
+    q_sim, sim = _sim_q(path, episodes)
+    q_ref = _torch_q(netx_reference(net), episodes)
+    same = (q_sim.argmax(1) == q_ref.argmax(1)).mean()
+    diff = np.abs(q_sim - q_ref).max(1)
+    print(f"\nsimulator vs netx_reference: {len(q_sim)} steps, same action {same:.2%}, |dQ| max {diff.max():.2e} "
+          f"median {np.median(diff):.2e}, state {sim.peak_state_bits} bits")
+    assert len(q_sim) >= 200 and same >= 0.99
+    # Most steps agree to rounding (measured: 1e-6 of the Q range); a step where a fixed-point
+    # event fired differently may differ more. A missing output bias alone shows as 1e-3.
+    assert np.median(diff) < 1e-5 * np.abs(q_ref).max()
+
+
+def test_eight_bit_weights_change_no_more_actions_than_camera_noise(trained, tmp_path):
+    """The file vs the float network it came from. This network's own sensitivity sets the bar:
+    at threshold 0.5 a 0.1% change of conv1 alone flips events, and so does +-1 grey level of
+    camera noise, which changes about as many actions as 8-bit weights do (about 9% here). A
+    wrong scale, bias or threshold in the file changes far more."""
+    net, episodes, successes = trained
+    q_float = _torch_q(net, episodes)
+    q_sim, _ = _sim_q(export_netx(net, tmp_path / "armnet.h5"), episodes)
+    rng = np.random.default_rng(1)
+    noisy = [np.clip(e.astype(np.int16) + rng.integers(-1, 2, e.shape), 0, 255).astype(np.uint8) for e in episodes]
+    q_noisy = _torch_q(net, noisy)
+    same = (q_sim.argmax(1) == q_float.argmax(1)).mean()
+    same_noisy = (q_noisy.argmax(1) == q_float.argmax(1)).mean()
+    scale = np.abs(q_float).max()
+    print(f"\nsimulator vs float: same action {same:.2%} (camera noise +-1: {same_noisy:.2%}), |dQ| max "
+          f"{np.abs(q_sim - q_float).max():.3f} of |Q| up to {scale:.2f}; float policy centred {successes}/40")
+    assert successes >= 30  # the net is a policy, not near ties
+    assert same >= same_noisy - 0.05
+
+
+def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
+    with pytest.raises(ValueError, match=r"dense_activation='relu'.*got 'tanh'.*model=sigma_delta_relu"):
+        export_netx(ArmNet("sigma_delta"), tmp_path / "x.h5")
+    with pytest.raises(ValueError, match=r"got kind='ann'.*model=sigma_delta_relu.*load a ReLU net's state_dict"):
+        export_netx(ArmNet("ann", dense_activation="relu"), tmp_path / "x.h5")
+    with pytest.raises(ValueError, match="got 'tanh'"):
+        netx_reference(ArmNet("sigma_delta"))
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_the_simulator_checks_its_input(tmp_path):
+    sim = NetxSim(export_netx(_relu_net(in_channels=1), tmp_path / "grey.h5"))
+    assert sim.step(np.zeros((1, 40, 40), np.uint8)).shape == (4,)
+    with pytest.raises(ValueError, match=r"uint8 \[1, 40, 40\]"):
+        sim.step(np.zeros((3, 40, 40), np.uint8))
+
+
+def test_relu_variant_from_the_config_and_old_configs_stay_tanh():
+    from omegaconf import OmegaConf
+
+    from armnet_rl.config import Config, ConfigError, validate
+    from test_training import make_cfg
+
+    cfg = make_cfg("model=sigma_delta_relu")
+    assert (cfg.model.kind, cfg.model.threshold, cfg.model.dense_activation) == ("sigma_delta", 0.5, "relu")
+    old = OmegaConf.merge(OmegaConf.structured(Config), {"model": {"kind": "sigma_delta", "threshold": 0.5}})
+    assert old.model.dense_activation == "tanh"
+    cfg.model.dense_activation = "gelu"
+    with pytest.raises(ConfigError, match="model.dense_activation='gelu'.*tanh, relu"):
+        validate(cfg)
+
+
+def test_export_cli(tmp_path, capsys):
+    from omegaconf import OmegaConf
+
+    from armnet_rl.training import CHECKPOINT_VERSION
+    from test_training import make_cfg
+
+    cfg = make_cfg("model=sigma_delta_relu", "eval.select_best=false")
+    net = ArmNet("sigma_delta", dense_activation="relu")
+    (tmp_path / "checkpoints").mkdir()
+    torch.save({"version": CHECKPOINT_VERSION, "config": OmegaConf.to_container(cfg, resolve=True), "frames": 0,
+                "model": net.state_dict(), "model_kind": "sigma_delta", "seq": "fixed"}, tmp_path / "checkpoints" / "last.pt")
+    assert main([f"run={tmp_path}", "netx"]) == 0
+    assert NetxSim(tmp_path / "armnet_netx.h5").step(np.zeros((3, 40, 40), np.uint8)).shape == (4,)
+    capsys.readouterr()
+    for argv, message in (([f"run={tmp_path}", "onnx"], "kind='ann'"), ([f"run={tmp_path}"], "expected run=PATH and one of"),
+                          (["run=/nonexistent", "netx"], "not a directory")):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and err.startswith("error: ") and message in err and err.count("\n") == 1

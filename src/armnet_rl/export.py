@@ -3,12 +3,21 @@
 * :func:`export_onnx`: the ANN kind as an ONNX graph, ``uint8 [N, C, H, W] -> float [N, 4]``
   (the normalisation is inside), for ordinary inference runtimes; :func:`check_onnx` runs it
   with onnxruntime (or, without it, checks the graph with ``onnx``) against PyTorch.
+* :func:`export_netx`: the sigma-delta kind with ReLU after dense 100 (``model=sigma_delta_relu``)
+  as a Lava-DL netx HDF5 file in 8-bit fixed point; :mod:`armnet_rl.netx_sim` runs such a file
+  in numpy, frame by frame, as the chip would. :func:`netx_scaling` gives the per-layer factors,
+  :func:`netx_reference` the PyTorch network with the file's 8-bit weights (to evaluate what
+  the chip will run with the usual tools).
 
-Not here yet: the Lava-DL netx HDF5 export of the sigma-delta kind and its fixed-point
-reference simulator (issue #7).
+Command line (user errors print one line and exit 2)::
+
+    python -m armnet_rl.export run=outputs/<run> netx     # -> <run>/armnet_netx.h5
+    python -m armnet_rl.export run=outputs/<run> onnx     # -> <run>/armnet.onnx (ANN runs)
 """
 from __future__ import annotations
 
+import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +26,16 @@ from torch import nn
 
 from .models import ArmNet
 
-__all__ = ["export_onnx", "check_onnx"]
+__all__ = ["export_onnx", "check_onnx", "export_netx", "netx_reference", "netx_scaling", "NETX_LAYERS"]
+
+#: The file's layers, in order: ``/layer/0`` is the input, ``/layer/6`` the Q-values.
+NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
+_SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
+#: File weights are ``weight x 64``, even integers in [-256, 254]: scaled weights in [-4, 254/64].
+WEIGHT_MANT = 64
+WEIGHT_MAX = 254 / WEIGHT_MANT
+#: The input layer works in grey levels: the network's pixel p / 255 times 255.
+INPUT_SCALE = 255.0
 
 
 class _FramesToQ(nn.Module):
@@ -68,3 +86,235 @@ def check_onnx(path: str | Path, net: ArmNet, frames: np.ndarray, atol: float = 
     diff = float(np.abs(out - ref).max())
     return {"runtime": f"onnxruntime {ort.__version__}", "max_abs_diff": diff,
             "same_action": float((out.argmax(1) == ref.argmax(1)).mean()), "ok": diff <= atol}
+
+
+# ------------------------------------------------------------------------------ netx
+def _check_netx(net: ArmNet) -> None:
+    if net.kind != "sigma_delta":
+        raise ValueError(f"netx export needs a sigma-delta ArmNet with dense_activation='relu', got kind={net.kind!r}: "
+                         "train model=sigma_delta_relu, or load a ReLU net's state_dict into "
+                         "ArmNet('sigma_delta', dense_activation='relu')")
+    if net.dense_activation != "relu":
+        raise ValueError(f"netx export needs dense_activation='relu' (netx's sigma-delta neurons are ReLU only), got "
+                         f"{net.dense_activation!r}: train model=sigma_delta_relu; a TanH net's weights compute "
+                         "something else under ReLU")
+
+
+def _threshold(delta) -> float:
+    th = delta.threshold
+    return max(float(th), 0.0)  # a learnable threshold acts clamped at 0
+
+
+def netx_scaling(net: ArmNet) -> dict[str, dict[str, float]]:
+    """The positive factors of the netx export, per layer (float64).
+
+    Returns ``{"input": {"value_scale": 255.0}, "conv1": {"weight_factor": k, "value_scale": c},
+    ..., "output": {...}}``: layer ``l``'s weights are multiplied by ``k_l`` (so that its largest
+    |weight| becomes 254/64, the top of the 8-bit range) and every value of that layer (sigma,
+    activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``, with ``c_input = 255``.
+    ``value_scale`` of the output is the factor of the Q-values. See :func:`export_netx`.
+    """
+    scales = {"input": {"value_scale": INPUT_SCALE}}
+    c = INPUT_SCALE
+    for name in _SYNAPSES:
+        w = net.layers[name].synapse.weight.detach().double().abs().max().item()
+        k = WEIGHT_MAX / w if w > 0 else 1.0
+        c *= k
+        scales[name] = {"weight_factor": k, "value_scale": c}
+    return scales
+
+
+def _mantissa(weight: torch.Tensor, k: float) -> np.ndarray:
+    """The file's weights: ``k x weight x 64`` rounded to an even integer in [-256, 254], float64."""
+    return np.clip(2 * np.round(weight.detach().double().numpy() * k * WEIGHT_MANT / 2), -256, 254)
+
+
+def netx_reference(net: ArmNet) -> ArmNet:
+    """A copy of ``net`` whose weights are the netx file's, in ``net``'s own units.
+
+    Each weight becomes ``mantissa / 64 / k_l`` (the 8-bit value the file holds, scaled back);
+    biases and thresholds stay as they are. This is the network the file computes, up to the
+    fixed-point rounding of events, biases and thresholds (far finer than the weights'), so
+    it can be evaluated (``evaluate``, the robot protocol) to see what 8 bits cost the policy.
+    """
+    _check_netx(net)
+    import copy
+
+    ref = copy.deepcopy(net)
+    scales = netx_scaling(net)
+    with torch.no_grad():
+        for name in _SYNAPSES:
+            w = ref.layers[name].synapse.weight
+            k = scales[name]["weight_factor"]
+            w.copy_(torch.from_numpy(_mantissa(w, k) / (WEIGHT_MANT * k)).to(w.dtype))
+    return ref
+
+
+def _vth_mant(threshold_scaled: float) -> int:
+    # Nearest, not int(): 0.5 grey levels x 64 may come out as 31.999... in floating point.
+    return int(math.floor(threshold_scaled * WEIGHT_MANT + 0.5))
+
+
+def _bytes(g, name: str, value: str) -> None:
+    # netx reads strings as fixed-length ASCII (it decodes element 0), as slayer writes them.
+    g.create_dataset(name, (1,), "S10", [value.encode("ascii")])
+
+
+def export_netx(net: ArmNet, path: str | Path) -> Path:
+    """Write a trained sigma-delta ArmNet with ReLU after dense 100 as a Lava-DL netx HDF5 file.
+
+    Refuses (one-line ``ValueError``) an ANN (``kind="ann"``) and the paper's TanH variant: netx's
+    sigma-delta neurons compute ReLU only, so a TanH net would run as another function. Train
+    ``model=sigma_delta_relu`` instead. Returns the path.
+
+    **Layout** (lava-dl netx, as slayer's ``export_hdf5`` writes it): ``/layer/<i>/`` for
+    ``i, name in enumerate(NETX_LAYERS)``: ``input, conv1, conv2, conv3, flatten, dense1, output``.
+    Each has ``type`` (``input | conv | flatten | dense``) and ``shape`` (``[C, H, W]`` or ``[F]``;
+    flatten ``[C*H*W, 1, 1]``). Convs: ``inChannels, outChannels, kernelSize, stride, padding,
+    dilation, groups`` and ``weight [C_out, C_in, kH, kW]`` (PyTorch's cross-correlation layout,
+    which netx flips for Lava itself); dense: ``inFeatures, outFeatures, weight [out, in]``, the
+    inputs in PyTorch's ``C, H, W`` flatten order (netx's too). Weights are integer-valued float32,
+    ``scaled weight x 64``: even values in [-256, 254]. ``neuron/type = SDNN``,
+    ``neuron/activation = relu``, ``neuron/vThMant`` = the scaled threshold x 64, rounded to the
+    nearest integer; the output has ``neuron/sigma_output`` (a sigma only: no ReLU, no delta).
+
+    **Biases**: netx reads an optional ``bias`` in conv and dense layers and hands it to the
+    SigmaDelta neuron as an integer mantissa (Lava shifts it by the state exponent), which adds
+    it after the sigma, before the ReLU, as ``ArmNet`` does. So conv1..3 and dense1 get
+    ``bias`` = scaled bias x 64, int32, per channel ``[C_out]`` or per unit ``[F]``. netx's output
+    is a plain ``Sigma`` process, which takes no bias (a ``bias`` there would fail to load), yet
+    the Q-values' bias changes the argmax: it is written as the attribute ``armnet_host_bias``
+    (scaled Q units, float64) on ``/layer/6``, for the host to add to what the chip's sigma
+    outputs. :mod:`armnet_rl.netx_sim` does so.
+
+    **Weight scaling.** 8-bit weights step by 1/32 in [-4, 4); trained weights are far smaller
+    (dense1's std is about 0.04), so as they are they would round to a few levels. Every hidden
+    activation is a ReLU, which is positively homogeneous: ``relu(c z) = c relu(z)`` for c > 0,
+    and so is the delta encoder: ``|c d| >= c th`` exactly when ``|d| >= th``, and then it sends
+    ``c d``. Write ``c_0 = 255`` and, for the layers ``l = conv1 .. output`` with weights ``W_l``,
+    ``k_l = (254/64) / max|W_l|`` and ``c_l = c_{l-1} k_l``. If the input is multiplied by ``c_0``,
+    its threshold by ``c_0``, layer l's weights by ``k_l`` and its bias and threshold by ``c_l``,
+    then, by induction over the layers: the events that reach layer l are ``c_{l-1}`` times the
+    original ones, its sigma is ``k_l W_l (c_{l-1} x) = c_l (W_l x)``, plus the bias ``c_l b_l`` and
+    after the ReLU ``c_l`` times the original activation, which the delta encoder (threshold
+    ``c_l th``) sends exactly where the original sends, as ``c_l`` times its events. Every state
+    is ``c_l`` times the original; the Q-values are ``c_output`` times the original, so in exact
+    arithmetic the same events fire at the same steps and the argmax does not change. Only the
+    rounding to 8 bits (a step of 1/254 of each layer's largest weight) and to the fixed-point
+    units below makes the file's network differ. The factors are in the file: attributes
+    ``armnet_weight_factor`` (k) and ``armnet_value_scale`` (c) on each layer group, and
+    ``armnet_input_scale`` (255) and ``armnet_q_scale`` (``c_output``) on the root.
+
+    **Input.** The network sees pixels p / 255 with the delta threshold ``input_threshold``
+    (default 0.5 / 255). With ``c_0 = 255`` the input layer works in grey levels: its values are
+    p itself, its threshold 255 x ``input_threshold`` (0.5 grey level: every change of one level
+    or more is sent, as in PyTorch), ``vThMant`` 32. netx's input transform is
+    ``2 weight x - weight + bias`` applied to the frame it is given; ``weight = bias = 32`` make it
+    ``64 x``, the grey level x in the 1/64 units of Lava's graded messages. Feed netx the uint8
+    frame as it comes from the camera, ``[C, H, W]`` (netx itself orders it W, H, C).
+
+    **Dynamic range.** The states grow with ``c_l`` (about 1e6 to 1e7 by dense1 for a trained net),
+    which goes past the 24 bits of Loihi 2's neuron state: on the chip this file needs per-layer
+    weight exponents (which netx sets itself only for dense layers). The reference simulator works
+    in 64-bit integers and reports the bits its states needed (``NetxSim.peak_state_bits``).
+    """
+    _check_netx(net)
+    import h5py
+
+    path = Path(path)
+    scales = netx_scaling(net)
+    in_shape = (net.in_channels, net.image_size, net.image_size)
+    th_in = _threshold(net.layers["input"].delta)
+    with h5py.File(path, "w") as f:
+        f.attrs["armnet_format"] = "armnet_rl netx export 1"
+        f.attrs["armnet_input_scale"] = INPUT_SCALE
+        f.attrs["armnet_q_scale"] = scales["output"]["value_scale"]
+        f.attrs["armnet_description"] = (
+            "ArmNet sigma-delta ReLU; each layer's weights x armnet_weight_factor, its values (bias, threshold, "
+            "states) x armnet_value_scale; Q-values x armnet_q_scale; the output's bias is armnet_host_bias, "
+            "added on the host; the input is the uint8 frame [C, H, W] (grey levels)")
+        layers = f.create_group("layer")
+        shape = in_shape
+        for i, name in enumerate(NETX_LAYERS):
+            block = net.layers[name]
+            g = layers.create_group(str(i))
+            g.attrs["armnet_layer"] = name
+            out = block.out_shape(shape)
+            if name == "input":
+                _bytes(g, "type", "input")
+                g["shape"] = np.array(shape)
+                g["weight"], g["bias"] = np.float32(32), np.float32(32)  # netx: 2*32*x - 32 + 32 = 64 x
+                _bytes(g, "neuron/type", "SDNN")
+                g["neuron/vThMant"] = _vth_mant(th_in * INPUT_SCALE)
+                g.attrs["armnet_value_scale"] = INPUT_SCALE
+                g.attrs["armnet_threshold"] = th_in
+            elif name == "flatten":
+                _bytes(g, "type", "flatten")
+                g["shape"] = np.array([math.prod(shape), 1, 1])
+            else:
+                syn = block.synapse
+                k, c = scales[name]["weight_factor"], scales[name]["value_scale"]
+                mant = _mantissa(syn.weight, k).astype(np.float32)
+                bias = syn.bias.detach().double().numpy() * c  # scaled units
+                if name.startswith("conv"):
+                    _bytes(g, "type", "conv")
+                    g["shape"] = np.array(out)
+                    g["inChannels"], g["outChannels"] = syn.in_channels, syn.out_channels
+                    g["kernelSize"], g["stride"] = np.array(syn.kernel_size), np.array(syn.stride)
+                    g["padding"], g["dilation"] = np.array(syn.padding), np.array(syn.dilation)
+                    g["groups"] = syn.groups
+                else:
+                    _bytes(g, "type", "dense")
+                    g["shape"] = np.array(out)
+                    g["inFeatures"], g["outFeatures"] = syn.in_features, syn.out_features
+                g["weight"] = mant
+                _bytes(g, "neuron/type", "SDNN")
+                if name == "output":
+                    g["neuron/sigma_output"] = True
+                    g.attrs["armnet_host_bias"] = bias
+                else:
+                    bias_mant = np.round(bias * WEIGHT_MANT)
+                    if np.abs(bias_mant).max(initial=0) >= 2**31:
+                        raise ValueError(f"{name}'s scaled bias {np.abs(bias).max():.3g} does not fit netx's int32 "
+                                         "bias: the weights are too uneven across layers to export")
+                    g["bias"] = bias_mant.astype(np.int32)
+                    _bytes(g, "neuron/activation", "relu")
+                    th = _threshold(block.neuron.delta)
+                    g["neuron/vThMant"] = _vth_mant(th * c)
+                    g.attrs["armnet_threshold"] = th
+                g.attrs["armnet_weight_factor"] = k
+                g.attrs["armnet_value_scale"] = c
+            shape = out
+    return path
+
+
+# ------------------------------------------------------------------------------ CLI
+def main(argv: list[str] | None = None) -> int:
+    """``python -m armnet_rl.export run=PATH netx|onnx``: export a run's trained weights into the run."""
+    from .cli import exit_on_user_error
+
+    argv = sys.argv[1:] if argv is None else argv
+    with exit_on_user_error():
+        runs = [a.split("=", 1)[1] for a in argv if a.startswith("run=")]
+        formats = [a for a in argv if not a.startswith("run=")]
+        if len(runs) != 1 or len(formats) != 1 or formats[0] not in ("netx", "onnx"):
+            raise ValueError(f"arguments {argv} are not valid: expected run=PATH and one of netx, onnx")
+        from .deploy import ArmController
+        from .reevaluate import load_run, trained_weights
+
+        run = Path(runs[0])
+        cfg, payload = load_run(run)
+        try:
+            net = ArmController.from_weights(cfg, trained_weights(run, cfg, payload)).qnet.net
+        except RuntimeError as exc:  # weights that do not fit the run's model: a user error
+            raise ValueError(str(exc)) from None
+        if formats[0] == "netx":
+            out = export_netx(net, run / "armnet_netx.h5")
+        else:
+            out = export_onnx(net, run / "armnet.onnx")
+        print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
