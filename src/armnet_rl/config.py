@@ -1,13 +1,14 @@
 """Typed configuration of a training run (Hydra structured configs).
 
 The schema below is registered in Hydra's ConfigStore as ``base_config``; ``conf/config.yaml``
-composes it with the groups ``env`` (far, close), ``model`` (sigma_delta, ann) and ``seq``
+composes it with the groups ``env`` (far, close), ``model`` (sigma_delta, sigma_delta_relu, ann) and ``seq``
 (fixed, variable). Hydra rejects unknown keys and wrong types when it composes; the checks
 that need values (budgets > 0, names from a list) are in :func:`validate`.
 
 Defaults follow the paper: threshold 0.5, weight decay 0, one optimisation per 10 collected
-frames, a target copy every 50 optimisations, 5-frame sequences; Adam's lr is 1e-3 (the paper's
-0.01 left the policy at chance level here) and double DQN is on (see README, Training).
+frames, a target copy every 50 optimisations, 5-frame sequences. Adam's lr is 1e-3 with a cosine
+decay (the paper's constant 0.01 left the policy at chance level here), and a success bonus is
+added to the reward (see README, Training).
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ class EnvConfig:
     success_radius_cm: Optional[float] = None
     max_steps: Optional[int] = None
     final_reward_scale: Optional[float] = None
-    success_reward: Optional[float] = None
+    success_reward: Optional[float] = None  # None: 10, the bonus for entering the success radius
     augment: str = "none"  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
     scene: SceneConfig = field(default_factory=SceneConfig)
 
@@ -83,7 +84,7 @@ class BufferConfig:
     capacity: int = 100_000
     storage: str = "memory"  # memory | memmap (LazyMemmapStorage under the run dir)
     batch_size: int = 32
-    alpha: float = 0.6
+    alpha: float = 0.0  # prioritisation exponent; 0 samples uniformly (see README, Training), 0.6 is PER's usual
     beta_start: float = 0.4
     beta_end: float = 1.0
 
@@ -91,7 +92,7 @@ class BufferConfig:
 @dataclass
 class LossConfig:
     gamma: float = 0.95
-    double_dqn: bool = True
+    double_dqn: bool = False
     loss_function: str = "smooth_l1"  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
 
@@ -99,7 +100,7 @@ class LossConfig:
 @dataclass
 class OptimConfig:
     lr: float = 0.001  # the paper: 0.01, which diverges here (see README, Training)
-    lr_schedule: str = "constant"  # constant | cosine (from lr down to 0 at train.frames)
+    lr_schedule: str = "cosine"  # cosine (from lr down to 0 at train.frames) | constant
     weight_decay: float = 0.0
     frames_per_update: int = 10  # one optimisation step per this many collected frames
     max_grad_norm: float = 10.0

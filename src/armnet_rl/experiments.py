@@ -1,0 +1,296 @@
+"""Run the paper's experiments and write the results table: ``python -m armnet_rl.experiments paper``.
+
+Each row of :data:`SUITES` is an experiment config (``conf/experiment/<name>.yaml``, which
+``python train.py +experiment=<name>`` runs on its own) and a list of seeds. The command runs
+every (row, seed) that has no ``eval.json`` yet, as a ``train.py`` subprocess writing to
+``outputs/experiments/<suite>/<row>/s<seed>`` (a run that was cut off resumes from its last
+checkpoint), then writes ``results/<suite>.md`` with the table (ours beside the paper's), the
+machine, commit, seeds and wall time, copies the figures it cites into ``results/figures/``
+and puts the table into README.md between the ``results`` markers.
+
+    python -m armnet_rl.experiments paper                 # run what is missing, write the table
+    python -m armnet_rl.experiments paper --table-only    # only rewrite the table from the runs
+    python -m armnet_rl.experiments paper --only far_fixed_sd --seeds 0
+    python -m armnet_rl.experiments paper --dry-run       # print the train.py commands
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of a results table: an experiment config run for several seeds.
+
+    ``paper``: the paper's (centred fraction, mean error cm) for this setting, or None.
+    ``views_cm``: extra evaluations at these view sizes (the varying-distance row).
+    """
+
+    name: str
+    experiment: str
+    label: str
+    seeds: tuple[int, ...] = (0,)
+    paper: tuple[float, float] | None = None
+    overrides: tuple[str, ...] = ()
+
+
+SEEDS = (0, 1, 2)
+SUITES: dict[str, list[Row]] = {
+    "paper": [
+        Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
+        Row("far_fixed_ann", "paper_far_ann", "far 40 cm, fixed 5 frames, ANN", SEEDS, (0.995, 1.6)),
+        Row("far_variable_sd", "paper_variable", "far 40 cm, variable, sigma-delta", SEEDS, (0.992, 1.75)),
+        Row("far_variable_ann", "paper_variable_ann", "far 40 cm, variable, ANN", SEEDS, (0.992, 1.75)),
+        Row("close_fixed_sd", "paper_close", "close 20 cm, fixed 5 frames, sigma-delta", (0,), (0.782, 4.45)),
+        Row("close_fixed_ann", "paper_close_ann", "close 20 cm, fixed 5 frames, ANN", (0,), (0.782, 4.45)),
+    ],
+}
+
+
+# ---------------------------------------------------------------------- running
+def run_dir(out: Path, suite: str, row: Row, seed: int) -> Path:
+    return out / suite / row.name / f"s{seed}"
+
+
+def train_command(row: Row, seed: int, directory: Path) -> list[str]:
+    cmd = [sys.executable, str(ROOT / "train.py"), f"+experiment={row.experiment}", f"seed={seed}",
+           f"hydra.run.dir={directory}", "progress=false", *row.overrides]
+    if (directory / "checkpoints" / "last.pt").is_file():
+        cmd.append("resume=true")  # a run that was cut off goes on where it stopped
+    return cmd
+
+
+def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out: Path, dry_run: bool) -> int:
+    """Train every (row, seed) without an ``eval.json``; returns the number of failed runs."""
+    failed = 0
+    for row in rows:
+        for seed in seeds or row.seeds:
+            d = run_dir(out, suite, row, seed)
+            if (d / "eval.json").is_file():
+                continue
+            cmd = train_command(row, seed, d)
+            print(" ".join(cmd), flush=True)
+            if dry_run:
+                continue
+            d.mkdir(parents=True, exist_ok=True)
+            t0 = time.time()
+            with open(d / "stdout.log", "a") as log:
+                rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+            print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
+            failed += rc != 0
+    return failed
+
+
+# ---------------------------------------------------------------------- the table
+def _results(out: Path, suite: str, row: Row, seeds) -> list[dict]:
+    found = []
+    for seed in seeds or row.seeds:
+        f = run_dir(out, suite, row, seed) / "eval.json"
+        if f.is_file():
+            found.append(json.loads(f.read_text()) | {"_dir": str(f.parent)})
+    return found
+
+
+def _spread(values: list[float], fmt: str, scale: float = 1.0) -> str:
+    if not values:
+        return "not run"
+    m = statistics.fmean(values) * scale
+    if len(values) == 1:
+        return format(m, fmt)
+    return f"{format(m, fmt)} ± {format(statistics.stdev(values) * scale, fmt)}"
+
+
+def _k(x: float | None) -> str:
+    return "" if x is None else f"{x / 1000:,.0f}k"
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu}, {cores} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def _commit() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        return rev + (" (with uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list[dict]]:
+    """The Markdown table of ``suite`` and the per-row figures it was made from."""
+    head = ("| setting | seeds | starts | frames | centred | mean error (cm) | lattice limit (cm) | paper | "
+            "train time (min) | synops / decision | first frame | later frames | ANN MACs |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    stats = []
+    for row in rows:
+        ok = _results(out, suite, row, seeds)
+        sr = [r["success_rate"] for r in ok]
+        err = [r["mean_error_cm"] for r in ok]
+        lim = [r["lattice_limit_cm"] for r in ok]
+        t = [r.get("train_time_s", 0.0) / 60 for r in ok]
+        paper = "" if row.paper is None else f"{row.paper[0]:.1%}, {row.paper[1]} cm"
+        first = ok[0] if ok else {}
+        sd = first.get("model") == "sigma_delta"
+        syn = [r.get("synops_exact_per_decision") for r in ok] if sd else []
+        cells = [
+            row.label, ", ".join(str(r["seed"]) for r in ok) or "-", str(first.get("n_starts", "")),
+            f"{first.get('frames', 0):,}" if ok else "", _spread(sr, ".1f", 100) + ("%" if ok else ""),
+            _spread(err, ".2f"), _spread(lim, ".2f") if ok else "", paper, _spread(t, ".1f") if ok else "",
+            _k(statistics.fmean(syn)) if syn else ("= MACs" if ok else ""),
+            _k(first.get("synops_exact_per_first_frame")) if sd else "",
+            _k(first.get("synops_exact_per_later_frame")) if sd else "",
+            _k(first.get("ann_macs_per_decision")),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+        stats.append({"row": row, "results": ok})
+    return "\n".join(lines) + "\n", stats
+
+
+def learning_curves(stats: list[dict], path: Path) -> Path | None:
+    """Validation success rate vs frames of every run, one panel per row."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with_runs = [s for s in stats if s["results"]]
+    if not with_runs:
+        return None
+    fig, axes = plt.subplots(1, len(with_runs), figsize=(3.2 * len(with_runs), 2.8), squeeze=False, sharey=True)
+    for ax, s in zip(axes[0], with_runs):
+        for r in s["results"]:
+            f = Path(r["_dir"]) / "metrics.csv"
+            pts = [(int(x["frames"]), float(x["success_rate"])) for x in csv.DictReader(open(f)) if x.get("success_rate")]
+            if pts:
+                ax.plot(*zip(*pts), marker=".", label=f"seed {r['seed']}")
+        ax.set_title(s["row"].name, fontsize=9)
+        ax.set_xlabel("frames")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("validation centred")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, seeds=None, wall_s: float | None = None,
+                  readme: Path | None = ROOT / "README.md") -> Path:
+    """Write ``results/<suite>.md`` and its figures; put the table into ``readme`` between markers."""
+    figures = results_dir / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    md_table, stats = table(suite, rows, out, seeds)
+    fig_lines = []
+    for s in stats:
+        if s["results"]:
+            src = Path(s["results"][0]["_dir"]) / "final_positions.png"
+            if src.is_file():
+                dst = figures / f"{suite}_{s['row'].name}_final_positions.png"
+                shutil.copyfile(src, dst)
+                fig_lines.append(f"![{s['row'].label}](figures/{dst.name})")
+    curves = learning_curves(stats, figures / f"{suite}_learning_curves.png")
+    total_train = sum(r.get("train_time_s", 0.0) for s in stats for r in s["results"])
+    seeds_used = sorted({r["seed"] for s in stats for r in s["results"]})
+    text = [
+        f"# Results: {suite}",
+        "",
+        f"Written by `python -m armnet_rl.experiments {suite}` on {time.strftime('%Y-%m-%d %H:%M %Z')}.",
+        "",
+        f"- Machine: {_machine()}",
+        f"- Commit: {_commit()}",
+        f"- Seeds: {', '.join(map(str, seeds_used)) or 'none yet'}; training time of all runs together: "
+        f"{total_train / 3600:.2f} h" + (f"; this command ran {wall_s / 60:.0f} min" if wall_s else ""),
+        "- Scene: the built-in panel; every run is evaluated greedily on the full grid of starts of its view.",
+        "- Centred and mean error: mean ± standard deviation over seeds. The lattice limit is the best mean "
+        "error the step size allows (the distance from the target to the nearest point of each start's lattice, "
+        "averaged over the grid).",
+        "- Synaptic operations per decision (exact: events of both signs x fan-out) of the sigma-delta network; "
+        "a fixed-mode decision runs 5 frames from the zero state, a variable-mode decision one frame with the "
+        "state carried. The ANN's MACs are per frame, and a decision is one frame.",
+        "",
+        md_table,
+    ]
+    if curves:
+        text += [f"![learning curves](figures/{curves.name})", ""]
+    text += fig_lines
+    path = results_dir / f"{suite}.md"
+    path.write_text("\n".join(text) + "\n")
+    if readme is not None and readme.is_file():
+        _into_readme(readme, suite, md_table, fig_lines[:1])
+    return path
+
+
+def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str]) -> None:
+    start, end = f"<!-- results:{suite}:start -->", f"<!-- results:{suite}:end -->"
+    text = readme.read_text()
+    if start not in text or end not in text:
+        return
+    figs = [f.replace("](figures/", "](results/figures/") for f in figures]
+    block = "\n".join([start, "", md_table, *figs, "", end])
+    before, rest = text.split(start, 1)
+    _, after = rest.split(end, 1)
+    readme.write_text(before + block + after)
+
+
+# ---------------------------------------------------------------------- command line
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m armnet_rl.experiments", description=__doc__.splitlines()[0])
+    p.add_argument("suite", choices=sorted(SUITES))
+    p.add_argument("--only", nargs="+", metavar="ROW", help="rows to run (default: all)")
+    p.add_argument("--seeds", type=lambda s: tuple(int(x) for x in s.split(",")), help="e.g. 0,1,2 (default: each row's)")
+    p.add_argument("--out", type=Path, default=ROOT / "outputs" / "experiments", help="where the runs go")
+    p.add_argument("--results", type=Path, default=ROOT / "results", help="where the table and figures go")
+    p.add_argument("--table-only", action="store_true", help="do not train; rewrite the table from the runs")
+    p.add_argument("--dry-run", action="store_true", help="print the train.py commands and stop")
+    p.add_argument("--no-readme", action="store_true", help="leave README.md as it is")
+    args = p.parse_args(argv)
+    rows = SUITES[args.suite]
+    if args.only:
+        names = {r.name for r in rows}
+        unknown = [n for n in args.only if n not in names]
+        if unknown:
+            print(f"error: unknown row {unknown[0]!r} of suite {args.suite!r}: expected some of {', '.join(sorted(names))}",
+                  file=sys.stderr)
+            return 2
+        rows = [r for r in rows if r.name in args.only]
+    t0 = time.time()
+    failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run)
+    if args.dry_run:
+        return 0
+    path = write_results(args.suite, SUITES[args.suite], args.out, args.results, None, time.time() - t0,
+                         None if args.no_readme else ROOT / "README.md")
+    print(f"wrote {path}")
+    if failed:
+        print(f"error: {failed} run(s) failed; see stdout.log in their directories", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
