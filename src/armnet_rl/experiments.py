@@ -85,6 +85,7 @@ def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out:
             if dry_run:
                 continue
             d.mkdir(parents=True, exist_ok=True)
+            (d / "commit.txt").write_text(_commit() + "\n")  # the code this run trained with
             t0 = time.time()
             with open(d / "stdout.log", "a") as log:
                 rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
@@ -138,6 +139,15 @@ def _commit() -> str:
         return rev + (" (with uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def _run_commits(stats: list[dict]) -> set[str]:
+    found = set()
+    for s in stats:
+        for r in s["results"]:
+            f = Path(r["_dir"]) / "commit.txt"
+            found.add(f.read_text().strip() if f.is_file() else "unknown")
+    return found
 
 
 def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list[dict]]:
@@ -223,7 +233,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         f"Written by `python -m armnet_rl.experiments {suite}` on {time.strftime('%Y-%m-%d %H:%M %Z')}.",
         "",
         f"- Machine: {_machine()}",
-        f"- Commit: {_commit()}",
+        f"- Commit: {_commit()} (table); runs: {', '.join(sorted(_run_commits(stats))) or 'unknown'}",
         f"- Seeds: {', '.join(map(str, seeds_used)) or 'none yet'}; training time of all runs together: "
         f"{total_train / 3600:.2f} h" + (f"; this command ran {wall_s / 60:.0f} min" if wall_s else ""),
         "- Scene: the built-in panel; every run is evaluated greedily on the full grid of starts of its view.",
