@@ -213,10 +213,19 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
     ``64 x``, the grey level x in the 1/64 units of Lava's graded messages. Feed netx the uint8
     frame as it comes from the camera, ``[C, H, W]`` (netx itself orders it W, H, C).
 
-    **Dynamic range.** The states grow with ``c_l`` (about 1e6 to 1e7 by dense1 for a trained net),
-    which goes past the 24 bits of Loihi 2's neuron state: on the chip this file needs per-layer
-    weight exponents (which netx sets itself only for dense layers). The reference simulator works
-    in 64-bit integers and reports the bits its states needed (``NetxSim.peak_state_bits``).
+    **What 8 bits cost.** At threshold 0.5 the sigma-delta network is sensitive to small changes:
+    a change of one event moves a unit's reconstruction by a whole threshold. On a briefly trained
+    net (tests/test_export.py) the file's network took the float network's action on about 92% of
+    the steps of recorded episodes, about as often as the float network itself does under +-1 grey
+    level of camera noise (91%); driven by the simulator it centred 94 of 100 starts, the float
+    network 95. :func:`netx_reference` gives the PyTorch network with the file's weights, for
+    measuring this on a real run with the usual evaluation.
+
+    **Dynamic range.** The states grow with ``c_l`` (about 3e6 by dense1, 4e7 for the Q-values, on
+    that net): 43 bits in 1/4096 units, past the 24 bits of Loihi 2's neuron state. On the chip
+    this file needs per-layer weight exponents as well (netx sets them itself only for dense
+    layers). The reference simulator works in 64-bit integers and reports the bits its states
+    needed (``NetxSim.peak_state_bits``).
     """
     _check_netx(net)
     import h5py

@@ -56,6 +56,7 @@ class NetxSim:
             for i in range(len(group)):
                 self.layers.append(self._read(group[str(i)], i))
         self.in_shape = self.layers[0]["shape"]
+        self.peak = 0  # the largest |sigma| so far, in state units, over all frames and resets
         self.reset()
 
     @staticmethod
@@ -87,13 +88,12 @@ class NetxSim:
     def reset(self) -> None:
         """The zero state: sigma, reconstructions and the output's sum all 0."""
         self.state = [{"sigma": 0, "ref": 0} for _ in self.layers]
-        self.peak = 0
         self.events = [0] * len(self.layers)
         self.scaled_q = None
 
     @property
     def peak_state_bits(self) -> int:
-        """Bits (with sign) the largest |state| since the reset needed, in 1/4096 units (Loihi 2: 24)."""
+        """Bits (with sign) the largest |sigma| so far needed, in 1/4096 units (Loihi 2 has 24)."""
         return int(self.peak).bit_length() + 1
 
     def _delta(self, i: int, a: np.ndarray) -> np.ndarray:
