@@ -217,8 +217,8 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
     a change of one event moves a unit's reconstruction by a whole threshold. On a briefly trained
     net (tests/test_export.py) the file's network took the float network's action on about 92% of
     the steps of recorded episodes, about as often as the float network itself does under +-1 grey
-    level of camera noise (91%); driven by the simulator it centred 94 of 100 starts, the float
-    network 95. :func:`netx_reference` gives the PyTorch network with the file's weights, for
+    level of camera noise (91%). In closed loop a net trained the same way centred 94 of 100
+    random far-view starts driven by the simulator, 95 driven by PyTorch. :func:`netx_reference` gives the PyTorch network with the file's weights, for
     measuring this on a real run with the usual evaluation.
 
     **Dynamic range.** The states grow with ``c_l`` (about 3e6 by dense1, 4e7 for the Q-values, on
