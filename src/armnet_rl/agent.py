@@ -122,7 +122,7 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
         threshold=cfg.model.threshold, input_threshold=cfg.model.input_threshold,
         learnable_threshold=cfg.model.learnable_threshold,
         scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
-        dense_activation=cfg.model.dense_activation,
+        dense_activation=cfg.model.dense_activation, quantize_weights=cfg.model.quantize_weights,
     )
     if cfg.train.compile:
         qnet.net.compile()  # in place: the state_dict keeps its names

@@ -64,6 +64,9 @@ class ModelConfig:
     tau_grad: float = 1.0
     # After dense 100: tanh (the paper) | relu (the variant Lava-DL netx deploys; conf/model/sigma_delta_relu.yaml).
     dense_activation: str = "tanh"
+    # Fake-quantise every weight (and bias) in the forward pass as the netx export stores it (8 bits),
+    # straight-through gradient: the trained net is the deployed one (conf/model/sigma_delta_netx.yaml).
+    quantize_weights: bool = False
 
 
 @dataclass

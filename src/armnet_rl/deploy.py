@@ -100,7 +100,7 @@ class ArmController:
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
                               threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len,
                               learnable_threshold=m.learnable_threshold, scale_grad=m.scale_grad, tau_grad=m.tau_grad,
-                              dense_activation=m.dense_activation)
+                              dense_activation=m.dense_activation, quantize_weights=m.quantize_weights)
         if weights is not None:
             try:
                 self.qnet.net.load_state_dict(weights)

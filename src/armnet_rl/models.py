@@ -69,6 +69,7 @@ class ArmNet(nn.Module):
         scale_grad: float = 1.5,
         tau_grad: float = 1.0,
         dense_activation: str = "tanh",
+        quantize_weights: bool = False,
     ):
         super().__init__()
         if kind not in KINDS:
@@ -87,6 +88,9 @@ class ArmNet(nn.Module):
         self.n_actions = n_actions
         self.threshold = float(threshold)
         self.dense_activation = dense_activation
+        if quantize_weights:
+            raise NotImplementedError("quantize_weights=True: not implemented yet")
+        self.quantize_weights = bool(quantize_weights)
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
         th_in = self.threshold if input_threshold is None else float(input_threshold)
 

@@ -273,6 +273,7 @@ def make_qnet(
     max_len: int | None = 5,
     observation_key: str = "observation",
     dense_activation: str = "tanh",
+    quantize_weights: bool = False,
 ) -> FrameQNet | SigmaDeltaQNet:
     """Build ArmNet wrapped as a TensorDict Q-module writing ``"action_value"``.
 
@@ -282,8 +283,8 @@ def make_qnet(
             ANN uses the newest frame) or ``"variable"`` (observation ``[*B, C, H, W]``; the
             sigma-delta network carries its state in the TensorDict).
         in_channels, image_size, n_actions, threshold, input_threshold, learnable_threshold,
-            scale_grad, tau_grad, dense_activation: see ``ArmNet`` (the threshold arguments are
-            ignored for the ANN; ``dense_activation`` applies to both kinds).
+            scale_grad, tau_grad, dense_activation, quantize_weights: see ``ArmNet`` (the threshold
+            arguments are ignored for the ANN; ``dense_activation`` and ``quantize_weights`` apply to both kinds).
         max_len: variable sigma-delta mode only: reset the state after this many frames
             (``None``: only at ``is_init``).
 
@@ -297,6 +298,7 @@ def make_qnet(
         raise ValueError(f"seq must be one of {SEQS}, got {seq!r}")
     sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
     net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,
+                 quantize_weights=quantize_weights,
                  **(sd_args if kind == "sigma_delta" else {}))
     if kind == "sigma_delta" and seq == "variable":
         return SigmaDeltaQNet(net, max_len=max_len, observation_key=observation_key)
