@@ -174,3 +174,34 @@ def test_scenario_defaults_follow_the_paper():
     assert (far.view_cm, close.view_cm) == (40.0, 20.0)
     # Every lattice of moves has a point inside the success radius.
     assert far.success_radius_cm > far.step_cm / np.sqrt(2) and close.success_radius_cm > close.step_cm / np.sqrt(2)
+
+
+def test_varying_views_scale_step_radius_and_limit_per_episode(small_scene):
+    """Each episode draws its view; its step, success radius and step limit follow the view,
+    and its frames are that view's camera image."""
+    env = PanelCenteringVectorEnv(64, "varying", small_scene, views_cm=(20.0, 30.0, 40.0))
+    obs, info = env.reset(seed=0)
+    task = env.task
+    assert set(np.unique(info["view_cm"])) == {20.0, 30.0, 40.0}  # 64 draws of 3 views
+    for i in range(64):
+        assert np.array_equal(obs[i], task.cameras[task.view[i]].observe(task.positions[i : i + 1])[0])
+    before = task.positions.copy()
+    _, _, _, _, info = env.step(np.full(64, RIGHT))
+    moved_cm = (task.positions - before)[:, 0] / small_scene.px_per_cm
+    np.testing.assert_allclose(moved_cm, info["view_cm"] / 10)  # 4 cm at 40, 2 cm at 20
+    np.testing.assert_allclose(task.radius_px / small_scene.px_per_cm, info["view_cm"] * 3.0 / 40)
+    assert task.view_max_steps.tolist() == [100, 67, 50]
+    assert env.scenario.longest_episode == 100
+    # One view of the varying scenario plays as that view's own scenario.
+    at20 = env.scenario.at_view(20.0)
+    assert (at20.view_cm, at20.step_cm, at20.success_radius_cm, at20.max_steps, at20.views_cm) == (20.0, 2.0, 1.5, 100, None)
+
+
+def test_rescaled_scene_keeps_the_panel_and_target(full_scene):
+    small = full_scene.rescaled(40)
+    assert small is full_scene.rescaled(40.0)  # made once, so cameras share their tables
+    assert small.size_px == (round(6798 * 0.4), round(5399 * 0.4)) and small.px_per_cm == 40
+    np.testing.assert_allclose(np.array(small.target_px) / 40, np.array(full_scene.target_px) / 100, atol=0.02)
+    assert small.pad_px == 800
+    with pytest.raises(ValueError, match="px_per_cm"):
+        full_scene.rescaled(0)

@@ -164,3 +164,17 @@ def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo):
     assert ev["seq"] == "variable" and ev["n_starts"] == 12
     r = _cli("evaluate.py", f"run={tmp_path}")
     assert r.returncode == 2 and "not a run directory" in r.stderr
+
+
+def test_varying_distance_run_is_evaluated_at_each_view(tmp_path, photo):
+    """env=varying draws a view per episode in training; eval.views_cm adds one grid evaluation
+    per view, each with its own step and lattice limit."""
+    cfg = make_cfg("model=ann", "env=varying", "env.scene.px_per_cm=10", "train.frames=160", "eval.views_cm=[20,40]",
+                   *SMALL, *photo)
+    run_cfg(cfg, tmp_path)
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    assert ev["env"] == "varying" and set(ev["by_view"]) == {"20", "40"}
+    v20, v40 = ev["by_view"]["20"], ev["by_view"]["40"]
+    assert (v20["step_cm"], v40["step_cm"]) == (2.0, 4.0) and v20["n_starts"] == v40["n_starts"] == 24
+    # The lattice limit scales with the step: about 0.38 x step on a fine grid of starts.
+    assert v20["lattice_limit_cm"] < v40["lattice_limit_cm"]

@@ -35,7 +35,7 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPriorit
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from .envs import make_env
+from .envs import Scenario, make_env, scenario_from
 from .qnet import STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
 
@@ -56,12 +56,15 @@ __all__ = [
 
 # ---------------------------------------------------------------------- env
 def make_scene(cfg) -> PanelScene:
-    """The built-in panel, or the user's photo when ``env.scene.image`` is set."""
+    """The built-in panel, or the user's photo when ``env.scene.image`` is set, resampled to
+    ``env.scene.px_per_cm`` when that is given."""
     s = cfg.env.scene
     extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
     if s.image is not None:
-        return PanelScene.from_file(s.image, s.annotation, **extra)
-    return builtin_panel(seed=s.seed, **extra)
+        scene = PanelScene.from_file(s.image, s.annotation, **extra)
+    else:
+        scene = builtin_panel(seed=s.seed, **extra)
+    return scene if s.px_per_cm is None else scene.rescaled(s.px_per_cm)
 
 
 def scenario_overrides(cfg) -> dict:
@@ -70,21 +73,28 @@ def scenario_overrides(cfg) -> dict:
                 final_reward_scale=e.final_reward_scale, success_reward=e.success_reward)
 
 
+def run_scenario(cfg, view_cm: float | None = None) -> Scenario:
+    """The run's scenario (``env.scenario`` with the config's overrides), or it played at one
+    view side ``view_cm`` (cm; see :meth:`Scenario.at_view`)."""
+    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    return scenario if view_cm is None else scenario.at_view(view_cm)
+
+
 def needs_window(cfg) -> bool:
     """Variable-mode sigma-delta training re-runs the policy on stored windows of frames."""
     return cfg.seq.mode == "variable" and cfg.model.kind == "sigma_delta"
 
 
 def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None,
-                   augment: str | None = None):
+                   augment: str | None = None, view_cm: float | None = None):
     """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`.
 
-    ``augment``: camera faults; default the training's ``env.augment``."""
+    ``augment``: camera faults; default the training's ``env.augment``. ``view_cm``: play the
+    scenario at this one view side (evaluation of a varying-distance run)."""
     return make_env(
-        cfg.env.scenario, cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene, frames=cfg.seq.frames,
-        start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device, seed=seed,
-        window=cfg.seq.max_len if needs_window(cfg) else None, augment=augment or cfg.env.augment,
-        **scenario_overrides(cfg),
+        run_scenario(cfg, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
+        frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,
+        seed=seed, window=cfg.seq.max_len if needs_window(cfg) else None, augment=augment or cfg.env.augment,
     )
 
 

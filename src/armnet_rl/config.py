@@ -15,7 +15,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
@@ -33,11 +33,14 @@ class SceneConfig:
     annotation: Optional[str] = None  # YAML with target_px and px_per_cm (needed with image)
     seed: int = 0  # built-in panel only
     pad_px: Optional[int] = None  # None: the annotation's or 2000 px
+    # Resample the scene to this scale (px/cm). The varying scenario needs one camera table
+    # per view, as large as the padded image: 40 px/cm keeps 21 views at about 1 GB.
+    px_per_cm: Optional[float] = None
 
 
 @dataclass
 class EnvConfig:
-    scenario: str = "far"  # far | close
+    scenario: str = "far"  # far | close | varying (views of 20 to 40 cm, one per episode)
     num_envs: int = 16  # envs stepped together by the collector
     obs_size: int = 40
     grey: bool = False
@@ -124,6 +127,7 @@ class EvalConfig:
     select_best: bool = True  # the final evaluation uses the weights that did best on the validation set
     batch: int = 1024  # starts evaluated together
     augment: str = "none"  # camera faults during evaluation: none | faults
+    views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
 
 
 @dataclass
@@ -176,7 +180,7 @@ def _get(cfg, dotted: str):
 def validate(cfg: DictConfig | Config) -> None:
     """Check values that the schema's types cannot; raises :class:`ConfigError` on the first bad one."""
     c = cfg
-    _choice(c.env.scenario, "env.scenario", ("far", "close"))
+    _choice(c.env.scenario, "env.scenario", ("far", "close", "varying"))
     _choice(c.model.kind, "model.kind", ("sigma_delta", "ann"))
     _choice(c.model.dense_activation, "model.dense_activation", ("tanh", "relu"))
     _choice(c.seq.mode, "seq.mode", ("fixed", "variable"))
@@ -205,6 +209,10 @@ def validate(cfg: DictConfig | Config) -> None:
     for name in ("final_reward_scale", "success_reward"):
         if getattr(c.env, name) is not None:
             _positive(getattr(c.env, name), f"env.{name}", allow_zero=True)
+    if c.env.scene.px_per_cm is not None:
+        _positive(c.env.scene.px_per_cm, "env.scene.px_per_cm")
+    for v in c.eval.views_cm:
+        _positive(v, "eval.views_cm[...]")
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
     if not 0 < c.loss.gamma <= 1:

@@ -240,10 +240,9 @@ def edge_starts(scene: PanelScene, n: int = 8, margin_cm: float = 8.0) -> np.nda
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
     """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
-    from .agent import scenario_overrides
-    from .envs import scenario_from
+    from .agent import run_scenario
 
-    scenario = scenario_from(controller.cfg.env.scenario, **scenario_overrides(controller.cfg))
+    scenario = run_scenario(controller.cfg)
     rng = np.random.default_rng(seed)
     finals, paths = [], []
     for start in starts:

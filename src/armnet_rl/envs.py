@@ -73,6 +73,10 @@ class Scenario:
             (bounded, so that one far failure does not swamp the Q-targets). A bonus of this size (default 5, five
             moves' worth) is what makes entering the radius clearly better than circling
             just outside it, which the +1/-1 move rewards alone pay almost as well.
+        views_cm: varying distance: each episode draws its view side uniformly from these
+            (cm), and its step, success radius and step limit scale with it (step and radius
+            in proportion to the view, the step limit inversely), so that an episode at view
+            ``v`` plays like this scenario at ``v``. None: every episode uses ``view_cm``.
         success_reward: a bonus added when the episode succeeds (default 10). Without it,
             entering the radius near its edge pays almost nothing more than a two-move detour
             (a gap of about 0.2 in Q), and greedy policies circled just outside the radius:
@@ -90,6 +94,21 @@ class Scenario:
     grid_shape: tuple[int, int] | None = None
     final_reward_scale: float = 5.0
     success_reward: float = 10.0
+    views_cm: tuple[float, ...] | None = None
+
+    def at_view(self, view_cm: float) -> "Scenario":
+        """This scenario played at one view side ``view_cm`` (cm): step and success radius in
+        proportion to the view, step limit inversely; no varying views."""
+        k = float(view_cm) / self.view_cm
+        return replace(self, name=f"{self.name}@{view_cm:g}cm", view_cm=float(view_cm), distance_cm=self.distance_cm * k,
+                       step_cm=self.step_cm * k, success_radius_cm=self.success_radius_cm * k,
+                       max_steps=max(1, round(self.max_steps / k)), views_cm=None)
+
+    @property
+    def longest_episode(self) -> int:
+        """The largest step limit over the views (the step limit without varying views)."""
+        views = self.views_cm or (self.view_cm,)
+        return max(max(1, round(self.max_steps * self.view_cm / v)) for v in views)
 
     def __post_init__(self) -> None:
         for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale", "success_reward"):
@@ -105,6 +124,11 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
         if self.grid_spacing_cm is not None and not self.grid_spacing_cm > 0:
             raise ValueError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
+        if self.views_cm is not None:
+            views = tuple(self.views_cm)
+            if not views or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in views):
+                raise ValueError(f"scenario {self.name!r}: views_cm must be a non-empty list of numbers > 0, got {self.views_cm!r}")
+            object.__setattr__(self, "views_cm", tuple(float(v) for v in views))
         if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
             raise ValueError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
 
@@ -114,6 +138,12 @@ SCENARIOS: dict[str, Scenario] = {
     "close": Scenario(
         "close", view_cm=20.0, distance_cm=25.0, step_cm=2.0, success_radius_cm=1.5, max_steps=100,
         grid_spacing_cm=None, grid_shape=(78, 64),
+    ),
+    # Varying distance: views of 20 to 40 cm (25 to 50 cm from the panel), 1 cm apart, one per
+    # episode; at 40 px/cm (env.scene.px_per_cm) every view is a whole number of px per output px.
+    "varying": Scenario(
+        "varying", view_cm=40.0, distance_cm=50.0, step_cm=4.0, success_radius_cm=3.0, max_steps=50,
+        views_cm=tuple(float(v) for v in range(20, 41)),
     ),
 }
 
@@ -162,8 +192,9 @@ class PanelTask:
     distance outside it, down to ``-final_reward_scale``.
     """
 
-    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera, start="random",
-                 faults: CameraFaults = PRESETS["none"]):
+    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera | list[Camera],
+                 start="random", faults: CameraFaults = PRESETS["none"]):
+        """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order."""
         self.faults = faults
         self.start_list = None
         if not isinstance(start, str):
@@ -176,20 +207,40 @@ class PanelTask:
             raise ValueError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        self.scene, self.scenario, self.camera, self.start = scene, scenario, camera, start
+        self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
+        views = scenario.views_cm or (scenario.view_cm,)
+        if len(self.cameras) != len(views):
+            raise ValueError(f"{len(self.cameras)} cameras for {len(views)} views: expected one per view of {views}")
+        self.camera = self.cameras[-1]
+        self.scene, self.scenario, self.start = scene, scenario, start
         self.num_envs = num_envs
-        self.step_px = scene.cm_to_px(scenario.step_cm)
-        self.radius_px = scene.cm_to_px(scenario.success_radius_cm)
+        # Per view: step, success radius and step limit, scaled from the scenario's view_cm.
+        scale = np.asarray(views) / scenario.view_cm
+        self.view_step_px = scene.cm_to_px(scenario.step_cm) * scale
+        self.view_radius_px = scene.cm_to_px(scenario.success_radius_cm) * scale
+        self.view_max_steps = np.array([max(1, round(scenario.max_steps / k)) for k in scale], dtype=np.int64)
+        self.views_cm = np.asarray(views, dtype=np.float64)
+        self.view = np.zeros(num_envs, dtype=np.int64)  # each env's view index
         self.target = np.asarray(scene.target_px, dtype=np.float64)
         self.grid_starts = grid_starts(scene, scenario)
         self.grid_cursor = 0
         self.positions = np.zeros((num_envs, 2))
         self.steps = np.zeros(num_envs, dtype=np.int64)
         # Camera faults (training augmentation): per-approach gains, and each env's last move.
-        self.gains = np.ones((num_envs, camera.channels + 1))
+        self.gains = np.ones((num_envs, self.camera.channels + 1))
         self.moves = np.full(num_envs, -1)
 
     # ---------------------------------------------------------------- queries
+    @property
+    def step_px(self) -> np.ndarray:
+        """Each env's step ``[N]`` px (its episode's view decides it)."""
+        return self.view_step_px[self.view]
+
+    @property
+    def radius_px(self) -> np.ndarray:
+        """Each env's success radius ``[N]`` px."""
+        return self.view_radius_px[self.view]
+
     def distance_px(self, positions: np.ndarray | None = None) -> np.ndarray:
         p = self.positions if positions is None else positions
         return np.hypot(p[:, 0] - self.target[0], p[:, 1] - self.target[1])
@@ -200,11 +251,17 @@ class PanelTask:
 
     def observe(self, rng: np.random.Generator | None = None) -> np.ndarray:
         """Observations ``[N, C, H, W]`` uint8; with camera faults, ``rng`` draws their noise."""
-        if not self.faults.any:
-            return self.camera.observe(self.positions)
-        jitter = rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), self.positions.shape)
-        obs = self.camera.observe(self.positions + jitter)
-        return apply(obs, self.faults, self.gains, self.moves, rng)
+        positions = self.positions
+        if self.faults.any:
+            positions = positions + rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
+        if len(self.cameras) == 1:
+            obs = self.camera.observe(positions)
+        else:
+            obs = np.empty((self.num_envs, *self.camera.shape), np.uint8)
+            for v in np.unique(self.view):
+                at = self.view == v
+                obs[at] = self.cameras[v].observe(positions[at])
+        return apply(obs, self.faults, self.gains, self.moves, rng) if self.faults.any else obs
 
     def info(self) -> dict[str, np.ndarray]:
         d = self.distance_px()
@@ -213,6 +270,7 @@ class PanelTask:
             "position_px": self.positions.copy(),
             "success": d < self.radius_px,
             "steps": self.steps.copy(),
+            "view_cm": self.views_cm[self.view],
         }
 
     # ---------------------------------------------------------------- transitions
@@ -229,10 +287,15 @@ class PanelTask:
         while len(todo):
             # Integer px, as grid starts are; resample starts already inside the success radius.
             out[todo] = np.floor(rng.uniform((0, 0), (w, h), size=(len(todo), 2)))
-            todo = todo[self.distance_px(out[todo]) < self.radius_px]
+            todo = todo[self.distance_px(out[todo]) < self.view_radius_px.max()]
         return out
 
     def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None) -> None:
+        """Start new episodes where ``mask`` is True; with several views, ``rng`` draws each one's view."""
+        if len(self.views_cm) > 1:
+            if rng is None:
+                raise ValueError("a scenario with views_cm draws a view per episode: reset needs an rng")
+            self.view[mask] = rng.integers(0, len(self.views_cm), int(np.sum(mask)))
         self.positions[mask] = starts
         self.steps[mask] = 0
         self.moves[mask] = -1
@@ -248,15 +311,16 @@ class PanelTask:
             raise ValueError(f"actions must be integers in [0, 4), got {actions!r}")
         before = self.distance_px()
         self.moves = actions.copy()
-        self.positions = self.positions + _MOVES[actions] * self.step_px
+        self.positions = self.positions + _MOVES[actions] * self.step_px[:, None]
         self.steps += 1
         after = self.distance_px()
         reward = np.where(after < before, 1.0, -1.0)
-        success = after < self.radius_px
+        radius = self.radius_px
+        success = after < radius
         terminated = success | ~self.on_panel(self.positions)
-        truncated = ~terminated & (self.steps >= self.scenario.max_steps)
+        truncated = ~terminated & (self.steps >= self.view_max_steps[self.view])
         ended = terminated | truncated
-        reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / self.radius_px, -1.0, 1.0)
+        reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / radius[ended], -1.0, 1.0)
         reward[success] += self.scenario.success_reward
         return reward, terminated, truncated
 
@@ -271,8 +335,9 @@ def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overr
         scene = builtin_panel()
     elif not isinstance(scene, PanelScene):
         raise ValueError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
-    camera = Camera(scene, scenario.view_cm, out_size=obs_size, grey=grey)
-    return PanelTask(scene, scenario, num_envs, camera, start=start, faults=augment)
+    views = scenario.views_cm or (scenario.view_cm,)
+    cameras = [Camera(scene, v, out_size=obs_size, grey=grey) for v in views]
+    return PanelTask(scene, scenario, num_envs, cameras, start=start, faults=augment)
 
 
 class _TaskViews:
@@ -342,7 +407,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     def render(self):
         if self.render_mode == "rgb_array":
-            obs = self.task.camera.observe(self.task.positions)[0]
+            obs = self.task.cameras[self.task.view[0]].observe(self.task.positions)[0]
             return np.repeat(np.repeat(obs.transpose(1, 2, 0), 4, 0), 4, 1).repeat(3 // obs.shape[0], axis=2)
         return None
 
@@ -469,8 +534,9 @@ def make_env(
                                   autoreset_mode=AutoresetMode.DISABLED, augment=augment, **scenario_overrides)
     base = GymWrapper(vec, device=device)
     base.set_info_dict_reader(default_info_dict_reader(
-        ["distance_cm", "success", "position_px"],
+        ["distance_cm", "success", "position_px", "view_cm"],
         spec={"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
+              "view_cm": Unbounded((num_envs,), dtype=torch.float64),
               "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
               "success": Unbounded((num_envs,), dtype=torch.bool)},
     ))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .envs import grid_starts, scenario_from
+from .envs import grid_starts
 from .scene import PanelScene
 
 __all__ = ["evaluate", "lattice_limit_cm", "select_starts", "plot_final_positions"]
@@ -38,7 +38,7 @@ def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px: float, px_per_cm
 
 @torch.no_grad()
 def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = None, batch: int | None = None,
-             count_activity: bool = True) -> dict:
+             count_activity: bool = True, view_cm: float | None = None) -> dict:
     """One greedy episode from each start; returns metrics and per-start arrays.
 
     Args:
@@ -47,15 +47,17 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         qnet: the Q-module (for its state primer and activity counter).
         starts: ``[N, 2]`` (x, y) px; default all grid starts of the scenario.
         batch: starts stepped together (default ``cfg.eval.batch``).
+        view_cm: play the scenario at this one view side (cm); default the run's scenario,
+            which for the varying scenario draws a view per episode.
 
     Returns a dict with ``success_rate``, ``mean_error_cm``, ``median_error_cm``,
     ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``synops_per_decision``,
     ``ann_macs_per_decision``, ``event_rate``, ``layers`` (per-layer event rates and synops),
     and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``).
     """
-    from .agent import make_train_env, scenario_overrides
+    from .agent import make_train_env, run_scenario
 
-    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    scenario = run_scenario(cfg, view_cm)
     if starts is None:
         starts = grid_starts(scene, scenario)
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -65,6 +67,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     error_cm = np.zeros(n)
     success = np.zeros(n, bool)
     steps = np.zeros(n, np.int64)
+    views = np.zeros(n)
     was_training = actor.training
     actor.eval()
     # The ANN spends all its MACs on every frame: there is nothing to count.
@@ -73,12 +76,14 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     with counter_ctx as counter:
         for lo in range(0, n, batch):
             chunk = starts[lo : lo + batch]
-            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo)
+            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo,
+                                 view_cm=view_cm)
             if hasattr(qnet, "make_tensordict_primer"):
                 env.append_transform(qnet.make_tensordict_primer())
             td = env.reset()
+            views[lo : lo + len(chunk)] = td["view_cm"].cpu().numpy()
             finished = torch.zeros(len(chunk), dtype=torch.bool)
-            for _ in range(scenario.max_steps):
+            for _ in range(scenario.longest_episode):
                 td = _act_on_unfinished(actor, td, finished)
                 out, td = env.step_and_maybe_reset(td)
                 nxt = out["next"].cpu()
@@ -97,7 +102,9 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         activity = counter.summary() if counter is not None else None
     actor.train(was_training)
 
-    limit = lattice_limit_cm(starts, scene.target_px, scene.cm_to_px(scenario.step_cm), scene.px_per_cm)
+    # Each episode's step follows its view (the same for all but in the varying scenario).
+    step_px = scene.cm_to_px(scenario.step_cm) * views / scenario.view_cm
+    limit = lattice_limit_cm(starts, scene.target_px, step_px[:, None], scene.px_per_cm)
     result = {
         "success_rate": float(success.mean()),
         "mean_error_cm": float(error_cm.mean()),
@@ -108,7 +115,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         "scenario": scenario.name,
         "step_cm": scenario.step_cm,
         "per_start": {"start_px": starts, "final_px": final_px, "error_cm": error_cm, "success": success,
-                      "steps": steps},
+                      "steps": steps, "view_cm": views},
     }
     result.update(_activity_fields(activity, qnet))
     return result
@@ -209,14 +216,14 @@ def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
     uint8 (the newest camera frame at each position), ``actions`` ``[T]`` (0 up, 1 down, 2
     left, 3 right), ``distance_cm`` ``[T + 1]`` and ``success``.
     """
-    from .agent import make_train_env, scenario_overrides
+    from .agent import make_train_env, run_scenario
 
-    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    scenario = run_scenario(cfg)
     env = make_train_env(cfg, scene, num_envs=1, start=np.asarray(start_px, dtype=np.float64).reshape(1, 2))
     if hasattr(qnet, "make_tensordict_primer"):
         env.append_transform(qnet.make_tensordict_primer())
     actor.eval()
-    data = env.rollout(scenario.max_steps, actor, break_when_any_done=True)
+    data = env.rollout(scenario.longest_episode, actor, break_when_any_done=True)
     env.close()
     data = data[0].cpu()
     obs = data["observation"]

@@ -80,7 +80,7 @@ def reevaluate(argv: list[str]) -> dict:
 
     from . import agent as A
     from .evaluation import evaluate, select_starts
-    from .envs import grid_starts, scenario_from
+    from .envs import grid_starts
 
     run, dotlist = parse_args(argv)
     cfg, payload = load_run(run, dotlist)
@@ -93,7 +93,7 @@ def reevaluate(argv: list[str]) -> dict:
         qnet.net.load_state_dict(weights)
     except (RuntimeError, KeyError) as exc:
         raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {_one_line(exc)}") from None
-    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
+    scenario = A.run_scenario(cfg)
     starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
     with torch.no_grad():
         res = evaluate(cfg, actor, qnet, scene, starts)

@@ -48,6 +48,7 @@ class PanelScene:
     pad_color: tuple[int, int, int] = DEFAULT_PAD_COLOR
     name: str = "panel"
     _padded: np.ndarray | None = field(default=None, repr=False)
+    _rescaled: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         img = self.image
@@ -102,6 +103,27 @@ class PanelScene:
 
     def cm_to_px(self, cm: float) -> float:
         return float(cm) * self.px_per_cm
+
+    def rescaled(self, px_per_cm: float) -> "PanelScene":
+        """The same panel resampled to ``px_per_cm`` (INTER_AREA), target and padding scaled.
+
+        Made once per scale and kept on this scene, so that cameras on it share their tables.
+        """
+        ppc = _positive_number(px_per_cm, "px_per_cm")
+        if ppc == self.px_per_cm:
+            return self
+        if ppc not in self._rescaled:
+            k = ppc / self.px_per_cm
+            w, h = self.size_px
+            size = (max(1, round(w * k)), max(1, round(h * k)))
+            image = cv2.resize(self.image, size, interpolation=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR)
+            kx, ky = size[0] / w, size[1] / h
+            tx, ty = self.target_px
+            target = (min((tx + 0.5) * kx - 0.5, size[0] - 1), min((ty + 0.5) * ky - 0.5, size[1] - 1))
+            self._rescaled[ppc] = PanelScene(image, ppc, (max(0.0, target[0]), max(0.0, target[1])),
+                                             pad_px=round(self.pad_px * k), pad_color=self.pad_color,
+                                             name=f"{self.name}@{ppc:g}px/cm")
+        return self._rescaled[ppc]
 
     # ------------------------------------------------------------------ loading
     @classmethod

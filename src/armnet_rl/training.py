@@ -28,7 +28,7 @@ from omegaconf import OmegaConf
 
 from . import agent as A
 from .config import ConfigError, validate
-from .envs import grid_starts, scenario_from
+from .envs import grid_starts
 from .evaluation import evaluate, plot_final_positions, select_starts
 
 __all__ = ["run", "RunError"]
@@ -367,7 +367,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     With ``eval.select_best`` it evaluates the weights that did best on the validation starts
     (the network is left with them, and ``checkpoints/best.pt`` holds them).
     """
-    scenario = scenario_from(cfg.env.scenario, **A.scenario_overrides(cfg))
+    scenario = A.run_scenario(cfg)
     starts = select_starts(grid_starts(p.scene, scenario), cfg.eval.starts)
     selected = {"frames": int(frames), "rule": "last"}
     if cfg.eval.select_best and p.best is not None:
@@ -383,6 +383,14 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     summary["selected"] = selected
     summary["train_time_s"] = round(train_time_s, 2)
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
+    # A varying-distance run is also evaluated on the grid at each of eval.views_cm.
+    by_view = {}
+    for v in cfg.eval.views_cm:
+        r = evaluate(cfg, p.actor, p.qnet, p.scene, starts, view_cm=v)
+        by_view[f"{v:g}"] = {k: r[k] for k in ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_cm",
+                                                "n_starts", "mean_steps", "step_cm", "synops_exact_per_decision")}
+    if by_view:
+        summary["by_view"] = by_view
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
     plot_final_positions(p.scene, res, run_dir / "final_positions.png",
