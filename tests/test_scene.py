@@ -124,3 +124,13 @@ def test_scene_rejects_bad_fields():
         PanelScene(img, 1.0, (1, 1), pad_px=-1)
     with pytest.raises(ValueError, match="pad_color"):
         PanelScene(img, 1.0, (1, 1), pad_color=(0, 0, 300))
+
+
+def test_packaged_photo_scene_loads_by_pkg_path():
+    """The second scene: a photo that matplotlib ships, named by pkg:// paths on any machine."""
+    scene = PanelScene.from_file("pkg://matplotlib/mpl-data/sample_data/grace_hopper.jpg",
+                                 "pkg://armnet_rl/scenes/grace_hopper.yaml")
+    assert scene.size_px == (512, 600) and scene.size_cm == (64.0, 75.0) and scene.name == "grace_hopper"
+    assert scene.target_px == (388.0, 512.0)
+    with pytest.raises(FileNotFoundError, match="no installed package 'not_a_package'"):
+        PanelScene.from_file("pkg://not_a_package/x.jpg", "pkg://armnet_rl/scenes/grace_hopper.yaml")

@@ -35,7 +35,7 @@ class Row:
     """One line of a results table: an experiment config run for several seeds.
 
     ``paper``: the paper's (centred fraction, mean error cm) for this setting, or None.
-    ``views_cm``: extra evaluations at these view sizes (the varying-distance row).
+    ``overrides``: extra ``train.py`` overrides on top of the experiment config.
     """
 
     name: str
@@ -55,6 +55,11 @@ SUITES: dict[str, list[Row]] = {
         Row("far_variable_ann", "paper_variable_ann", "far 40 cm, variable, ANN", SEEDS, (0.992, 1.75)),
         Row("close_fixed_sd", "paper_close", "close 20 cm, fixed 5 frames, sigma-delta", (0,), (0.782, 4.45)),
         Row("close_fixed_ann", "paper_close_ann", "close 20 cm, fixed 5 frames, ANN", (0,), (0.782, 4.45)),
+        # Beyond the paper's rows: one policy for all distances, and a second scene.
+        Row("varying_sd", "varying", "views 20-40 cm drawn per episode, fixed, sigma-delta"),
+        Row("varying_ann", "varying", "views 20-40 cm drawn per episode, fixed, ANN", overrides=("model=ann",)),
+        Row("photo_far_sd", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, sigma-delta"),
+        Row("photo_far_ann", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, ANN", overrides=("model=ann",)),
     ],
 }
 
@@ -180,6 +185,20 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
     return "\n".join(lines) + "\n", stats
 
 
+def views_table(stats: list[dict]) -> str:
+    """Rows evaluated at several view sides (``eval.views_cm``): one line per row and view."""
+    lines = []
+    for s in stats:
+        for r in s["results"]:
+            for view, v in r.get("by_view", {}).items():
+                lines.append(f"| {s['row'].name} | {r['seed']} | {view} | {v['step_cm']:g} | {v['n_starts']} | "
+                             f"{v['success_rate']:.1%} | {v['mean_error_cm']:.2f} | {v['lattice_limit_cm']:.2f} |")
+    if not lines:
+        return ""
+    head = "| row | seed | view (cm) | step (cm) | starts | centred | mean error (cm) | lattice limit (cm) |"
+    return "\n".join([head, "|" + "---|" * 8, *lines]) + "\n"
+
+
 def learning_curves(stats: list[dict], path: Path) -> Path | None:
     """Validation success rate vs frames of every run, one panel per row."""
     import csv
@@ -246,6 +265,10 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         "",
         md_table,
     ]
+    by_view = views_table(stats)
+    if by_view:
+        text += ["One policy for all distances: the varying-distance rows on the grid at single view sides.", "",
+                 by_view]
     if curves:
         text += [f"![learning curves](figures/{curves.name})", ""]
     text += fig_lines

@@ -143,7 +143,7 @@ class PanelScene:
         """
         fields = load_annotation(annotation)
         fields.update(overrides)
-        fields.setdefault("name", Path(image).stem)
+        fields.setdefault("name", resolve_path(image).stem)
         return cls(image=read_image(image), **fields)
 
 
@@ -156,9 +156,29 @@ def _positive_number(value, name: str) -> float:
     return value
 
 
+def resolve_path(path: str | os.PathLike) -> Path:
+    """A file path, or ``pkg://<package>/<path>``: a file shipped inside an installed Python
+    package (e.g. ``pkg://matplotlib/mpl-data/sample_data/grace_hopper.jpg``), so that a config
+    can name it on any machine."""
+    text = str(path)
+    if not text.startswith("pkg://"):
+        return Path(path)
+    package, _, rest = text[len("pkg://"):].partition("/")
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError(f"{text!r}: no installed package {package!r} to find {rest!r} in")
+    return Path(list(spec.submodule_search_locations)[0]) / rest
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as ``[H, W, 3]`` uint8 RGB, refusing truncated or corrupt files."""
-    path = Path(path)
+    """Read an image file (or ``pkg://`` path, see :func:`resolve_path`) as ``[H, W, 3]``
+    uint8 RGB, refusing truncated or corrupt files."""
+    path = resolve_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"panel image not found: {str(path)!r}")
     data = path.read_bytes()
@@ -176,7 +196,7 @@ def load_annotation(path: str | os.PathLike) -> dict:
     """Read and check an annotation YAML; returns keyword arguments for :class:`PanelScene`."""
     import yaml
 
-    path = Path(path)
+    path = resolve_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"annotation file not found: {str(path)!r}")
     try:
