@@ -60,6 +60,10 @@ SUITES: dict[str, list[Row]] = {
         Row("varying_ann", "varying", "views 20-40 cm drawn per episode, fixed, ANN", overrides=("model=ann",)),
         Row("photo_far_sd", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, sigma-delta"),
         Row("photo_far_ann", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, ANN", overrides=("model=ann",)),
+        # For the robot protocol (python -m armnet_rl.deploy): the variable-mode policy trained
+        # with the simulated camera faults, beside far_variable_sd trained without them.
+        Row("far_variable_sd_faults", "paper_variable", "far 40 cm, variable, sigma-delta, trained with camera faults",
+            overrides=("env.augment=faults",)),
     ],
 }
 
