@@ -132,7 +132,7 @@ class EvalConfig:
 
 @dataclass
 class TrainConfig:
-    frames: int = 60_000  # budget of collected frames
+    frames: int = 40_000  # budget of collected frames (the far view reaches 99% within it)
     checkpoint_every_frames: int = 10_000
     checkpoint_buffer: bool = True  # include the replay buffer, so a resume is exact
     compile: bool = False  # torch.compile the network
