@@ -122,6 +122,18 @@ def _spread(values: list[float], fmt: str, scale: float = 1.0) -> str:
     return f"{format(m, fmt)} ± {format(statistics.stdev(values) * scale, fmt)}"
 
 
+def _time_to(results: list[dict], rate: float) -> str:
+    """Training minutes until the validation success first reached ``rate``, per seed."""
+    import csv
+
+    out = []
+    for r in results:
+        with open(Path(r["_dir"]) / "metrics.csv", newline="") as f:
+            hit = [float(x["time_s"]) / 60 for x in csv.DictReader(f) if x.get("success_rate") and float(x["success_rate"]) >= rate]
+        out.append(f"{hit[0]:.1f}" if hit else "never")
+    return ", ".join(out)
+
+
 def _k(x: float | None) -> str:
     return "" if x is None else f"{x / 1000:,.0f}k"
 
@@ -162,7 +174,7 @@ def _run_commits(stats: list[dict]) -> set[str]:
 def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list[dict]]:
     """The Markdown table of ``suite`` and the per-row figures it was made from."""
     head = ("| setting | seeds | starts | frames | centred | mean error (cm) | lattice limit (cm) | paper | "
-            "train time (min) | synops / decision | first frame | later frames | ANN MACs |")
+            "train time (min) | to 99% (min) | synops / decision | first frame | later frames | ANN MACs |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     stats = []
     for row in rows:
@@ -179,6 +191,7 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
             row.label, ", ".join(str(r["seed"]) for r in ok) or "-", str(first.get("n_starts", "")),
             f"{first.get('frames', 0):,}" if ok else "", _spread(sr, ".1f", 100) + ("%" if ok else ""),
             _spread(err, ".2f"), _spread(lim, ".2f") if ok else "", paper, _spread(t, ".1f") if ok else "",
+            _time_to(ok, 0.99),
             _k(statistics.fmean(syn)) if syn else ("= MACs" if ok else ""),
             _k(first.get("synops_exact_per_first_frame")) if sd else "",
             _k(first.get("synops_exact_per_later_frame")) if sd else "",
@@ -259,13 +272,17 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         f"- Commit: {_commit()} (table); runs: {', '.join(sorted(_run_commits(stats))) or 'unknown'}",
         f"- Seeds: {', '.join(map(str, seeds_used)) or 'none yet'}; training time of all runs together: "
         f"{total_train / 3600:.2f} h" + (f"; this command ran {wall_s / 60:.0f} min" if wall_s else ""),
-        "- Scene: the built-in panel; every run is evaluated greedily on the full grid of starts of its view.",
+        "- Scene: the built-in panel, except the photo rows; every run is evaluated greedily on the full grid of "
+        "starts of its view (1 cm apart; 78 x 64 for the close view).",
         "- Centred and mean error: mean ± standard deviation over seeds. The lattice limit is the best mean "
         "error the step size allows (the distance from the target to the nearest point of each start's lattice, "
         "averaged over the grid).",
         "- Synaptic operations per decision (exact: events of both signs x fan-out) of the sigma-delta network; "
         "a fixed-mode decision runs 5 frames from the zero state, a variable-mode decision one frame with the "
         "state carried. The ANN's MACs are per frame, and a decision is one frame.",
+        "- Train time: wall-clock minutes of training (periodic validations and checkpoints included, the final "
+        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each; 'to 99%': minutes until "
+        "the periodic validation (256 random starts) first reached 99%, per seed.",
         "",
         md_table,
     ]
