@@ -322,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--results", type=Path, default=ROOT / "results", help="where the table and figures go")
     p.add_argument("--table-only", action="store_true", help="do not train; rewrite the table from the runs")
     p.add_argument("--dry-run", action="store_true", help="print the train.py commands and stop")
-    p.add_argument("--no-readme", action="store_true", help="leave README.md as it is")
+    p.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README whose results block to rewrite")
+    p.add_argument("--no-readme", action="store_true", help="leave the README as it is")
     args = p.parse_args(argv)
     rows = SUITES[args.suite]
     if args.only:
@@ -338,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         return 0
     path = write_results(args.suite, SUITES[args.suite], args.out, args.results, None, time.time() - t0,
-                         None if args.no_readme else ROOT / "README.md")
+                         None if args.no_readme else args.readme)
     print(f"wrote {path}")
     if failed:
         print(f"error: {failed} run(s) failed; see stdout.log in their directories", file=sys.stderr)

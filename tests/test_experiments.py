@@ -1,0 +1,40 @@
+"""The experiments runner: trains what is missing, then writes the table from the runs."""
+from __future__ import annotations
+
+import json
+
+from test_training import SMALL
+
+from armnet_rl import experiments as X
+
+
+def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, monkeypatch):
+    row = X.Row("tiny_ann", "paper_far_ann", "tiny far ANN", seeds=(0,), paper=(0.995, 1.6),
+                overrides=("train.frames=160", *SMALL, *photo))
+    monkeypatch.setitem(X.SUITES, "tiny", [row])
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- results:tiny:start -->\nold\n<!-- results:tiny:end -->\noutro\n")
+    out, res = tmp_path / "runs", tmp_path / "results"
+
+    def run_main():
+        return X.main(["tiny", "--out", str(out), "--results", str(res), "--readme", str(readme)])
+
+    assert run_main() == 0
+    ev_path = out / "tiny" / "tiny_ann" / "s0" / "eval.json"
+    ev = json.loads(ev_path.read_text())
+    assert ev["model"] == "ann" and ev["frames"] == 160 and (ev_path.parent / "commit.txt").is_file()
+    md = (res / "tiny.md").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("| tiny far ANN"))
+    assert f"{ev['success_rate'] * 100:.1f}%" in line and f"{ev['mean_error_cm']:.2f}" in line and "99.5%, 1.6 cm" in line
+    assert (res / "figures" / "tiny_tiny_ann_final_positions.png").is_file()
+    assert (res / "figures" / "tiny_learning_curves.png").is_file()
+    text = readme.read_text()
+    assert "old" not in text and "| tiny far ANN" in text and text.startswith("intro") and text.endswith("outro\n")
+    # A second call finds the result and trains nothing.
+    mtime = ev_path.stat().st_mtime_ns
+    assert run_main() == 0 and ev_path.stat().st_mtime_ns == mtime
+
+
+def test_unknown_row_is_a_one_line_error(capsys):
+    assert X.main(["paper", "--only", "nope", "--dry-run"]) == 2
+    assert "unknown row 'nope'" in capsys.readouterr().err
