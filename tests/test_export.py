@@ -1,5 +1,7 @@
 """Export round trips: ONNX of the ANN kind (onnxruntime); netx of the sigma-delta ReLU kind, run
-by the fixed-point reference simulator on recorded episodes of the real task."""
+by the fixed-point reference simulator on recorded episodes of the real task, for a net trained
+in float (model=sigma_delta_relu) and one trained with its weights fake-quantised as the file
+stores them (model=sigma_delta_netx)."""
 from __future__ import annotations
 
 import copy
@@ -46,26 +48,25 @@ def _oracle(task: PanelTask, positions: np.ndarray) -> np.ndarray:
     return np.where(np.abs(d[:, 0]) > np.abs(d[:, 1]), np.where(d[:, 0] > 0, 3, 2), np.where(d[:, 1] > 0, 1, 0))
 
 
-@pytest.fixture(scope="module")
-def trained(small_scene):
+def _train_and_play(scene, **net_kw) -> tuple[ArmNet, list[np.ndarray], int]:
     """A ReLU sigma-delta net with decisive Q-values, and 40 greedy episodes it played.
 
     A random net's Q-values are near ties, so any rounding flips its argmax. Supervised
     training on the oracle move (300 Adam steps on single frames through the sigma-delta net,
     about 7 s) gives a policy that centres and Q-values a margin apart; the test is about the
     export, not about DQN. One thread: the two cores are shared and a net this small trains
-    faster without contention.
+    faster without contention. The same data, seed and steps whatever ``net_kw`` says.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         scenario = scenario_from("far")
-        task = PanelTask(small_scene, scenario, 1, Camera(small_scene, scenario.view_cm), start="random")
+        task = PanelTask(scene, scenario, 1, Camera(scene, scenario.view_cm), start="random")
         rng = np.random.default_rng(0)
-        positions = rng.uniform((0, 0), small_scene.size_px, (4096, 2))
+        positions = rng.uniform((0, 0), scene.size_px, (4096, 2))
         frames, labels = torch.from_numpy(task.camera.observe(positions)), torch.from_numpy(_oracle(task, positions))
         torch.manual_seed(0)
-        net = _relu_net()
+        net = _relu_net(**net_kw)
         opt = torch.optim.Adam(net.parameters(), lr=1e-3)
         for _ in range(300):
             idx = torch.randint(0, len(frames), (32,))
@@ -87,9 +88,22 @@ def trained(small_scene):
                         successes += bool(task.info()["success"][0])
                         break
                 episodes.append(np.stack(seen))
-        yield net, episodes, successes
+        return net, episodes, successes
     finally:
         torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def trained(small_scene):
+    """Trained in float (``model=sigma_delta_relu``): the export rounds its weights to 8 bits."""
+    return _train_and_play(small_scene)
+
+
+@pytest.fixture(scope="module")
+def trained_qat(small_scene):
+    """Trained with ``quantize_weights=True`` (``model=sigma_delta_netx``): it computes with the
+    file's 8-bit weights, in training and in the episodes it played."""
+    return _train_and_play(small_scene, quantize_weights=True)
 
 
 def _torch_q(net: ArmNet, episodes) -> np.ndarray:
@@ -222,10 +236,48 @@ def test_eight_bit_weights_change_no_more_actions_than_camera_noise(trained, tmp
     assert same >= same_noisy - 0.05
 
 
+def test_a_quantisation_aware_net_is_what_the_file_computes(trained_qat, trained, tmp_path):
+    """The model=sigma_delta_netx way: a net trained with its weights fake-quantised as the export
+    stores them. The simulator runs its file and takes the action of the PyTorch model itself
+    (its ordinary forward, fake-quantisation on) on >= 99% of the steps of the episodes it
+    played; without quantisation-aware training the float net and its file agree on ~92%."""
+    net, episodes, successes = trained_qat
+    assert net.quantize_weights
+    path = export_netx(net, tmp_path / "armnet.h5")
+    q_sim, sim = _sim_q(path, episodes)
+    q_torch = _torch_q(net, episodes)
+    same = (q_sim.argmax(1) == q_torch.argmax(1)).mean()
+    diff = np.abs(q_sim - q_torch).max(1)
+    # The same trained weights run in float: what the file would differ from without QAT.
+    as_float = copy.deepcopy(net)
+    as_float.quantize_weights = False
+    same_float = (q_sim.argmax(1) == _torch_q(as_float, episodes).argmax(1)).mean()
+    print(f"\nQAT: simulator vs the PyTorch model: {len(q_sim)} steps, same action {same:.2%} (vs its float weights: "
+          f"{same_float:.2%}), |dQ| max {diff.max():.2e} median {np.median(diff):.2e}, state {sim.peak_state_bits} bits; "
+          f"centred {successes}/40 (trained in float: {trained[2]}/40)")
+    assert len(q_sim) >= 200 and same >= 0.99
+    assert np.median(diff) < 1e-5 * np.abs(q_torch).max()
+    assert successes >= 30  # fake-quantised training still learns the policy
+    # The forward pass uses exactly the file's weights and biases (one rule, not two that agree
+    # nearly), and netx_reference (those values put into a plain copy) computes the same to the bit.
+    params = net.quantized_parameters()
+    with h5py.File(path, "r") as f:
+        for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
+            g = f["layer"][str(i)]
+            k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
+            w = torch.from_numpy(g["weight"][()].astype(np.float64) / (64 * k)).float()
+            assert torch.equal(params[name]["weight"], w), name
+            if name != "output":
+                assert torch.equal(params[name]["bias"], torch.from_numpy(g["bias"][()] / (64 * c)).float()), name
+    frames = torch.from_numpy(episodes[0])[None]
+    with torch.no_grad():
+        torch.testing.assert_close(net(frames)[0], netx_reference(net)(frames)[0], rtol=0, atol=0)
+
+
 def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
-    with pytest.raises(ValueError, match=r"dense_activation='relu'.*got 'tanh'.*model=sigma_delta_relu"):
+    with pytest.raises(ValueError, match=r"dense_activation='relu'.*got 'tanh'.*model=sigma_delta_netx or model=sigma_delta_relu"):
         export_netx(ArmNet("sigma_delta"), tmp_path / "x.h5")
-    with pytest.raises(ValueError, match=r"got kind='ann'.*model=sigma_delta_relu.*load a ReLU net's state_dict"):
+    with pytest.raises(ValueError, match=r"got kind='ann'.*model=sigma_delta_netx or model=sigma_delta_relu.*load a ReLU net's state_dict"):
         export_netx(ArmNet("ann", dense_activation="relu"), tmp_path / "x.h5")
     with pytest.raises(ValueError, match="got 'tanh'"):
         netx_reference(ArmNet("sigma_delta"))
@@ -252,6 +304,25 @@ def test_relu_variant_from_the_config_and_old_configs_stay_tanh():
     cfg.model.dense_activation = "gelu"
     with pytest.raises(ConfigError, match="model.dense_activation='gelu'.*tanh, relu"):
         validate(cfg)
+
+
+def test_the_deployable_variant_from_the_config():
+    from omegaconf import OmegaConf
+    from torchrl.data import OneHot
+
+    from armnet_rl.agent import make_actor
+    from armnet_rl.config import Config
+    from armnet_rl.deploy import ArmController
+    from test_training import make_cfg
+
+    cfg = make_cfg("model=sigma_delta_netx")
+    m = cfg.model
+    assert (m.kind, m.threshold, m.dense_activation, m.quantize_weights) == ("sigma_delta", 0.5, "relu", True)
+    assert make_actor(cfg, OneHot(4))[1].net.quantize_weights
+    assert ArmController.from_weights(cfg, None).qnet.net.quantize_weights
+    assert not make_cfg("model=sigma_delta_relu").model.quantize_weights
+    old = OmegaConf.merge(OmegaConf.structured(Config), {"model": {"kind": "sigma_delta", "dense_activation": "relu"}})
+    assert old.model.quantize_weights is False  # configs from before the field train as they did
 
 
 def test_export_cli(tmp_path, capsys):

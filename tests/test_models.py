@@ -151,6 +151,56 @@ def test_the_relu_variant_has_relu_after_dense1_the_same_keys_and_a_he_init():
     assert not torch.allclose(relu(frames)[0], tanh(frames)[0])  # same weights, another function
 
 
+@pytest.mark.parametrize("kind", ["ann", "sigma_delta"])
+def test_quantize_weights_runs_the_8bit_weights_with_straight_through_gradients(kind):
+    """quantize_weights=True: no new parameters or buffers; both forwards (sigma-delta and plain) use
+    weights on the export's 8-bit grid (largest |w| at 254/64 after the layer's factor k, even
+    mantissas) and hidden biases on its 1/(64 c) grid; the gradient is that of the quantised net."""
+    import copy
+
+    from armnet_rl.qnet import make_qnet
+    from armnet_rl.sdnn import bias_mantissa
+
+    kw = dict(dense_activation="relu", **({"threshold": 0.5} if kind == "sigma_delta" else {}))
+    ref = ArmNet(kind, **kw)
+    with torch.no_grad():
+        for name in ("conv1", "conv2", "conv3", "dense1", "output"):
+            ref.layers[name].synapse.bias.normal_(0, 0.1)
+    qat = ArmNet(kind, quantize_weights=True, **kw)
+    assert list(qat.state_dict()) == list(ref.state_dict()) and list(qat.buffers()) == []
+    qat.load_state_dict(ref.state_dict())
+    params = qat.quantized_parameters()
+    with torch.no_grad():
+        for name, (k, c) in qat.netx_factors().items():
+            w, own = params[name]["weight"].double(), qat.layers[name].synapse.weight.double()
+            mant = (w * 64 * k).round()
+            assert torch.allclose(w * 64 * k, mant, rtol=0, atol=1e-3) and torch.all(mant % 2 == 0)
+            assert mant.abs().max() == 254 and mant.min() >= -256
+            assert (w - own).abs().max() <= 1 / (64 * k) + 1e-7  # nearest on the grid
+            b, own_b = params[name]["bias"], qat.layers[name].synapse.bias
+            if name == "output":
+                assert b is own_b  # the host adds the Q-values' bias in float
+            else:
+                assert torch.equal(b, (bias_mantissa(own_b, c) / (64 * c)).float())
+            # The quantised values become a plain net's parameters.
+            ref.layers[name].synapse.weight.copy_(params[name]["weight"])
+            ref.layers[name].synapse.bias.copy_(params[name]["bias"])
+    float_net = copy.deepcopy(qat)
+    float_net.quantize_weights = False
+    frames = sliding_frames(T=4)
+    q = qat(frames)[0]
+    assert torch.equal(q, ref(frames)[0]) and not torch.equal(q, float_net(frames)[0])
+    assert torch.equal(qat._plain(frames.float() / 255, None), ref._plain(frames.float() / 255, None))
+    target = torch.randn_like(q)
+    F.mse_loss(q, target).backward()
+    F.mse_loss(ref(frames)[0], target).backward()
+    for (name, p), p_ref in zip(qat.named_parameters(), ref.parameters()):
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+        torch.testing.assert_close(p.grad, p_ref.grad, rtol=1e-5, atol=1e-8)  # straight-through
+    assert make_qnet(kind, "variable", quantize_weights=True).net.quantize_weights
+    assert not make_qnet(kind, "variable").net.quantize_weights
+
+
 def test_learnable_thresholds_are_the_only_extra_parameters():
     ann, sd = ArmNet("ann"), ArmNet("sigma_delta", threshold=0.5, learnable_threshold=True)
     result = sd.load_state_dict(ann.state_dict(), strict=False)

@@ -3,11 +3,12 @@
 * :func:`export_onnx`: the ANN kind as an ONNX graph, ``uint8 [N, C, H, W] -> float [N, 4]``
   (the normalisation is inside), for ordinary inference runtimes; :func:`check_onnx` runs it
   with onnxruntime (or, without it, checks the graph with ``onnx``) against PyTorch.
-* :func:`export_netx`: the sigma-delta kind with ReLU after dense 100 (``model=sigma_delta_relu``)
-  as a Lava-DL netx HDF5 file in 8-bit fixed point; :mod:`armnet_rl.netx_sim` runs such a file
-  in numpy, frame by frame, as the chip would. :func:`netx_scaling` gives the per-layer factors,
+* :func:`export_netx`: the sigma-delta kind with ReLU after dense 100 (``model=sigma_delta_netx``,
+  trained with the file's 8-bit weights, or ``model=sigma_delta_relu``, trained in float) as a
+  Lava-DL netx HDF5 file in 8-bit fixed point; :mod:`armnet_rl.netx_sim` runs such a file in
+  numpy, frame by frame, as the chip would. :func:`netx_scaling` gives the per-layer factors,
   :func:`netx_reference` the PyTorch network with the file's 8-bit weights (to evaluate what
-  the chip will run with the usual tools).
+  the chip will run with the usual tools; for a ``sigma_delta_netx`` net it is that net).
 
 Command line (user errors print one line and exit 2)::
 
@@ -24,18 +25,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from .models import ArmNet
+from .models import INPUT_SCALE, ArmNet
+from .sdnn import WEIGHT_MANT, bias_mantissa, weight_mantissa
 
 __all__ = ["export_onnx", "check_onnx", "export_netx", "netx_reference", "netx_scaling", "NETX_LAYERS"]
 
 #: The file's layers, in order: ``/layer/0`` is the input, ``/layer/6`` the Q-values.
 NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
-_SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
-#: File weights are ``weight x 64``, even integers in [-256, 254]: scaled weights in [-4, 254/64].
-WEIGHT_MANT = 64
-WEIGHT_MAX = 254 / WEIGHT_MANT
-#: The input layer works in grey levels: the network's pixel p / 255 times 255.
-INPUT_SCALE = 255.0
+# File weights are ``weight x 64`` (WEIGHT_MANT), even integers in [-256, 254]: scaled weights in
+# [-4, 254/64] (sdnn.WEIGHT_MAX). The input layer works in grey levels: the network's pixel p / 255
+# times 255 (INPUT_SCALE). The rounding rules are armnet_rl.sdnn's, shared with quantize_weights.
 
 
 class _FramesToQ(nn.Module):
@@ -92,11 +91,11 @@ def check_onnx(path: str | Path, net: ArmNet, frames: np.ndarray, atol: float = 
 def _check_netx(net: ArmNet) -> None:
     if net.kind != "sigma_delta":
         raise ValueError(f"netx export needs a sigma-delta ArmNet with dense_activation='relu', got kind={net.kind!r}: "
-                         "train model=sigma_delta_relu, or load a ReLU net's state_dict into "
+                         "train model=sigma_delta_netx or model=sigma_delta_relu, or load a ReLU net's state_dict into "
                          "ArmNet('sigma_delta', dense_activation='relu')")
     if net.dense_activation != "relu":
         raise ValueError(f"netx export needs dense_activation='relu' (netx's sigma-delta neurons are ReLU only), got "
-                         f"{net.dense_activation!r}: train model=sigma_delta_relu; a TanH net's weights compute "
+                         f"{net.dense_activation!r}: train model=sigma_delta_netx or model=sigma_delta_relu; a TanH net's weights compute "
                          "something else under ReLU")
 
 
@@ -112,41 +111,40 @@ def netx_scaling(net: ArmNet) -> dict[str, dict[str, float]]:
     ..., "output": {...}}``: layer ``l``'s weights are multiplied by ``k_l`` (so that its largest
     |weight| becomes 254/64, the top of the 8-bit range) and every value of that layer (sigma,
     activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``, with ``c_input = 255``.
-    ``value_scale`` of the output is the factor of the Q-values. See :func:`export_netx`.
+    ``value_scale`` of the output is the factor of the Q-values. See :func:`export_netx`. The
+    rule is :meth:`ArmNet.netx_factors`, which ``quantize_weights`` uses too.
     """
     scales = {"input": {"value_scale": INPUT_SCALE}}
-    c = INPUT_SCALE
-    for name in _SYNAPSES:
-        w = net.layers[name].synapse.weight.detach().double().abs().max().item()
-        k = WEIGHT_MAX / w if w > 0 else 1.0
-        c *= k
-        scales[name] = {"weight_factor": k, "value_scale": c}
+    for name, (k, c) in net.netx_factors().items():
+        scales[name] = {"weight_factor": k.item(), "value_scale": c.item()}
     return scales
 
 
 def _mantissa(weight: torch.Tensor, k: float) -> np.ndarray:
     """The file's weights: ``k x weight x 64`` rounded to an even integer in [-256, 254], float64."""
-    return np.clip(2 * np.round(weight.detach().double().numpy() * k * WEIGHT_MANT / 2), -256, 254)
+    return weight_mantissa(weight, k).cpu().numpy()
 
 
 def netx_reference(net: ArmNet) -> ArmNet:
-    """A copy of ``net`` whose weights are the netx file's, in ``net``'s own units.
+    """A copy of ``net`` whose weights and biases are the netx file's, in ``net``'s own units.
 
-    Each weight becomes ``mantissa / 64 / k_l`` (the 8-bit value the file holds, scaled back);
-    biases and thresholds stay as they are. This is the network the file computes, up to the
-    fixed-point rounding of events, biases and thresholds (far finer than the weights'), so
-    it can be evaluated (``evaluate``, the robot protocol) to see what 8 bits cost the policy.
+    Each weight becomes ``mantissa / 64 / k_l`` (the 8-bit value the file holds, scaled back),
+    each hidden bias ``round(64 c_l b) / (64 c_l)``: :meth:`ArmNet.quantized_parameters`, so for a
+    net trained with ``quantize_weights=True`` this computes exactly what that net computes.
+    Thresholds stay as they are. This is the network the file computes, up to the fixed-point
+    rounding of events and thresholds (far finer than the weights'), so it can be evaluated
+    (``evaluate``, the robot protocol) to see what 8 bits cost a net trained without them.
     """
     _check_netx(net)
     import copy
 
     ref = copy.deepcopy(net)
-    scales = netx_scaling(net)
+    ref.quantize_weights = False  # its parameters are the quantised values already
     with torch.no_grad():
-        for name in _SYNAPSES:
-            w = ref.layers[name].synapse.weight
-            k = scales[name]["weight_factor"]
-            w.copy_(torch.from_numpy(_mantissa(w, k) / (WEIGHT_MANT * k)).to(w.dtype))
+        for name, params in net.quantized_parameters().items():
+            syn = ref.layers[name].synapse
+            syn.weight.copy_(params["weight"])
+            syn.bias.copy_(params["bias"])
     return ref
 
 
@@ -165,7 +163,8 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
 
     Refuses (one-line ``ValueError``) an ANN (``kind="ann"``) and the paper's TanH variant: netx's
     sigma-delta neurons compute ReLU only, so a TanH net would run as another function. Train
-    ``model=sigma_delta_relu`` instead. Returns the path.
+    ``model=sigma_delta_netx`` instead (or ``model=sigma_delta_relu``, see *What 8 bits cost*).
+    Returns the path.
 
     **Layout** (lava-dl netx, as slayer's ``export_hdf5`` writes it): ``/layer/<i>/`` for
     ``i, name in enumerate(NETX_LAYERS)``: ``input, conv1, conv2, conv3, flatten, dense1, output``.
@@ -215,11 +214,17 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
 
     **What 8 bits cost.** At threshold 0.5 the sigma-delta network is sensitive to small changes:
     a change of one event moves a unit's reconstruction by a whole threshold. On a briefly trained
-    net (tests/test_export.py) the file's network took the float network's action on about 92% of
-    the steps of recorded episodes, about as often as the float network itself does under +-1 grey
-    level of camera noise (91%). In closed loop a net trained the same way centred 94 of 100
-    random far-view starts driven by the simulator, 95 driven by PyTorch. :func:`netx_reference` gives the PyTorch network with the file's weights, for
-    measuring this on a real run with the usual evaluation.
+    float net (``model=sigma_delta_relu``, tests/test_export.py) the file's network took the float
+    network's action on about 92% of the steps of recorded episodes, about as often as the float
+    network itself does under +-1 grey level of camera noise (91%). In closed loop a net trained
+    the same way centred 94 of 100 random far-view starts driven by the simulator, 95 driven by
+    PyTorch. :func:`netx_reference` gives the PyTorch network with the file's weights, for
+    measuring this on a real run with the usual evaluation. Trained with ``quantize_weights=True``
+    (``model=sigma_delta_netx``: every forward pass uses the weights and biases this function
+    writes, by the same rule, :meth:`ArmNet.netx_factors` and :mod:`armnet_rl.sdnn`'s rounding, with a
+    straight-through gradient) the model *is* the file's network: the simulator took its action
+    on 99.7% of the steps of its recorded episodes (the rest: fixed point, whose events are
+    rounded down to 1/64 of a scaled value, the residual sent later).
 
     **Dynamic range.** The states grow with ``c_l`` (about 3e6 by dense1, 4e7 for the Q-values, on
     that net): 43 bits in 1/4096 units, past the 24 bits of Loihi 2's neuron state. On the chip
@@ -264,7 +269,7 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
                 syn = block.synapse
                 k, c = scales[name]["weight_factor"], scales[name]["value_scale"]
                 mant = _mantissa(syn.weight, k).astype(np.float32)
-                bias = syn.bias.detach().double().numpy() * c  # scaled units
+                bias = syn.bias.detach().double().cpu().numpy() * c  # scaled units
                 if name.startswith("conv"):
                     _bytes(g, "type", "conv")
                     g["shape"] = np.array(out)
@@ -282,7 +287,7 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
                     g["neuron/sigma_output"] = True
                     g.attrs["armnet_host_bias"] = bias
                 else:
-                    bias_mant = np.round(bias * WEIGHT_MANT)
+                    bias_mant = bias_mantissa(syn.bias, c).cpu().numpy()
                     if np.abs(bias_mant).max(initial=0) >= 2**31:
                         raise ValueError(f"{name}'s scaled bias {np.abs(bias).max():.3g} does not fit netx's int32 "
                                          "bias: the weights are too uneven across layers to export")

@@ -10,6 +10,10 @@ ReLU only; see ``armnet_rl.export.export_netx``). 197,088 parameters, 1,612,120 
 (``layers.conv1.synapse.weight``, ...), so a ``state_dict`` loads from one kind into the other.
 Only a *learnable* threshold adds parameters (``layers.<name>.[neuron.]delta.threshold``); load
 an ANN's ``state_dict`` into such a network with ``strict=False``.
+
+``quantize_weights=True`` (quantisation-aware training, as slayer's ``pre_hook_fx``) runs the
+forward pass with every weight and bias fake-quantised as the netx export stores them
+(:meth:`ArmNet.quantized_parameters`), with a straight-through gradient; it adds no parameters.
 """
 from __future__ import annotations
 
@@ -19,10 +23,15 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
-from .sdnn import ActivityCounter, Conv, Dense, Flatten, Input, Output, State
+from .sdnn import (WEIGHT_MANT, ActivityCounter, Conv, Dense, Flatten, Input, Output, State, bias_mantissa,
+                   fake_quantize, weight_factor, weight_mantissa)
 
 KINDS = ("ann", "sigma_delta")
 DENSE_ACTIVATIONS = ("tanh", "relu")
+#: The layers with a synapse (weights and bias), in order.
+SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
+#: The netx scaling's input factor: the network sees pixels p / 255; the file, grey levels p.
+INPUT_SCALE = 255.0
 
 
 class ArmNet(nn.Module):
@@ -42,6 +51,11 @@ class ArmNet(nn.Module):
             hidden activation is positively homogeneous, which the netx export needs. The
             ``state_dict`` is the same either way, so weights load across, but a net trained
             with one activation computes something else with the other.
+        quantize_weights: quantisation-aware training: every forward pass (sigma-delta and plain)
+            uses the weights and biases the netx export will store (8-bit weights per layer,
+            :meth:`quantized_parameters`), with a straight-through gradient to the float
+            parameters, which stay the ones trained and saved. The ``state_dict`` is unchanged.
+            With ``dense_activation="relu"`` the exported file then computes this network.
 
     ``forward(frames, state=None, reset=None, *, counter=None) -> (q, new_state)``:
 
@@ -88,8 +102,6 @@ class ArmNet(nn.Module):
         self.n_actions = n_actions
         self.threshold = float(threshold)
         self.dense_activation = dense_activation
-        if quantize_weights:
-            raise NotImplementedError("quantize_weights=True: not implemented yet")
         self.quantize_weights = bool(quantize_weights)
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
         th_in = self.threshold if input_threshold is None else float(input_threshold)
@@ -126,6 +138,36 @@ class ArmNet(nn.Module):
             synapse = self.layers[name].synapse
             nn.init.normal_(synapse.weight, 0.0, gain / math.sqrt(synapse.weight[0].numel()))
             nn.init.zeros_(synapse.bias)
+
+    # ----- 8-bit weights ------------------------------------------------------------------
+    def netx_factors(self) -> dict[str, tuple[Tensor, Tensor]]:
+        """The netx export's positive factors ``{layer: (k, c)}``, float64 0-dim tensors, no grad.
+
+        ``k_l = (254/64) / max|W_l|`` scales layer l's weights to the 8-bit range and
+        ``c_l = c_{l-1} k_l`` (``c_input = 255``) its values (bias, threshold, states). The one
+        rule behind both :func:`armnet_rl.export.export_netx` and ``quantize_weights``.
+        """
+        factors, c = {}, INPUT_SCALE
+        for name in SYNAPSES:
+            k = weight_factor(self.layers[name].synapse.weight)
+            c = c * k
+            factors[name] = (k, c)
+        return factors
+
+    def quantized_parameters(self) -> dict[str, dict[str, Tensor]]:
+        """``{layer: {"weight": w, "bias": b}}``: the values the netx file holds, in this net's units.
+
+        ``w = mantissa / (64 k)`` with the file's 8-bit mantissa, ``b = round(64 c b) / (64 c)`` for
+        the hidden layers (the file's int32 bias; the Q-values' bias stays float, as the file
+        keeps it for the host). Straight-through: the gradient reaches the float parameters as is.
+        """
+        out = {}
+        for name, (k, c) in self.netx_factors().items():
+            syn = self.layers[name].synapse
+            w = fake_quantize(syn.weight, weight_mantissa(syn.weight, k), WEIGHT_MANT * k)
+            b = syn.bias if name == "output" else fake_quantize(syn.bias, bias_mantissa(syn.bias, c), WEIGHT_MANT * c)
+            out[name] = {"weight": w, "bias": b}
+        return out
 
     # ----- state ---------------------------------------------------------------------------
     @property
@@ -204,12 +246,13 @@ class ArmNet(nn.Module):
             keep = ~reset[:, 0]
             state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
         layer_reset = None if reset is None or T == 1 else reset
+        params = self.quantized_parameters() if self.quantize_weights else {}
         new_state: State = {}
         for name, layer in self.layers.items():
             if counter is not None:
                 layer.count(x, first, counter, name)
             layer_state = None if state is None or not layer.state_names else {p: state[f"{name}_{p}"] for p in layer.state_names}
-            x, out_state = layer(x, layer_state, layer_reset)
+            x, out_state = layer(x, layer_state, layer_reset, **params.get(name, {}))
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
         return x, new_state
 
@@ -220,8 +263,9 @@ class ArmNet(nn.Module):
             # Every ANN frame is computed from scratch, like a first frame.
             first = torch.ones(B, T, dtype=torch.bool, device=x.device)
             counter.add_frames(first)
+        params = self.quantized_parameters() if self.quantize_weights else {}
         for name, layer in self.layers.items():
             if counter is not None:
                 layer.count(h.unflatten(0, (B, T)), first, counter, name)
-            h = layer.plain(h)
+            h = layer.plain(h, **params.get(name, {}))
         return h.unflatten(0, (B, T))

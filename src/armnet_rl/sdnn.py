@@ -31,6 +31,11 @@ a sigma-delta layer back-propagates like its plain counterpart. A learnable thre
 surrogate ``scale_grad * exp(-(|d| - threshold) / tau_grad)`` in place of the Dirac delta of
 ``d * H(|d| - threshold)``, for the units that fired.
 
+8-bit weights (``weight_factor``, ``weight_mantissa``, ``bias_mantissa``, ``fake_quantize``): the
+one rule by which the netx export stores a layer's weights and bias and by which
+``ArmNet(quantize_weights=True)`` fake-quantises them in its forward pass (slayer's
+``pre_hook_fx``), with a straight-through gradient, so that the trained net is the exported one.
+
 Counting (``ActivityCounter``) is opt-in: pass a counter and each synapse block records the
 events it received and the synaptic operations they cost; pass ``None`` and nothing is counted.
 """
@@ -56,6 +61,12 @@ __all__ = [
     "Output",
     "Sigma",
     "SigmaDelta",
+    "WEIGHT_MANT",
+    "WEIGHT_MAX",
+    "bias_mantissa",
+    "fake_quantize",
+    "weight_factor",
+    "weight_mantissa",
 ]
 
 
@@ -297,12 +308,50 @@ class ActivityCounter:
         }
 
 
+# ------------------------------------------------------------------------------ 8-bit weights
+#: netx stores a weight as ``64 x weight``, an even integer in [-256, 254] (8 bits).
+WEIGHT_MANT = 64
+#: The largest scaled weight, 254 / 64: each layer's largest |weight| is scaled to it.
+WEIGHT_MAX = 254 / WEIGHT_MANT
+
+
+def weight_factor(weight: Tensor) -> Tensor:
+    """A layer's weight factor ``k = (254/64) / max|weight|`` (1 for all-zero weights), float64 0-dim, no grad."""
+    top = weight.detach().double().abs().max()
+    # A tensor over a tensor: a true division (``float / tensor`` multiplies by the reciprocal, 1 ulp off).
+    return torch.where(top > 0, torch.full_like(top, WEIGHT_MAX) / top, torch.ones_like(top))
+
+
+def weight_mantissa(weight: Tensor, k: Tensor | float) -> Tensor:
+    """The stored weights: ``k x weight x 64`` rounded to an even integer in [-256, 254] (float64, no grad).
+
+    Rounds half to even (``torch.round``), in float64, so it gives the same integers however it is called.
+    """
+    return (2 * torch.round(weight.detach().double() * k * WEIGHT_MANT / 2)).clamp(-256, 254)
+
+
+def bias_mantissa(bias: Tensor, c: Tensor | float) -> Tensor:
+    """The stored bias: ``c x bias x 64`` rounded to the nearest integer (float64, no grad)."""
+    return torch.round(bias.detach().double() * c * WEIGHT_MANT)
+
+
+def fake_quantize(value: Tensor, mantissa: Tensor, unit: Tensor | float) -> Tensor:
+    """``mantissa / unit`` in ``value``'s dtype, with the gradient of ``value`` (straight-through).
+
+    The forward value is exactly the quantised one (not ``value + (q - value)``, which rounds).
+    """
+    return (mantissa / unit).to(value.dtype) + (value - value.detach())
+
+
 class Block(nn.Module):
     """A layer of the network, runnable two ways with the same parameters.
 
     - ``plain(x)``: the ANN, on a batch of frames ``[N, ...]``.
     - ``forward(x, state, reset)``: sigma-delta, on a sequence ``[B, T, ...]`` of incoming
       events; returns ``(outgoing events, new state)``.
+
+    Synapse blocks take ``weight=``/``bias=`` in both, to run with other values than their own
+    parameters (``ArmNet(quantize_weights=True)`` passes the fake-quantised ones); ``None``: their own.
 
     ``state_names`` lists the block's state tensors; ``state_shape(in_shape)`` their shapes.
     Synapse blocks also implement ``count(x, first, counter, name)``.
@@ -355,6 +404,10 @@ class _Synapse(Block):
 
     synapse: nn.Module
 
+    def _params(self, weight: Tensor | None, bias: Tensor | None) -> tuple[Tensor, Tensor]:
+        """The weight and bias to use: the given ones (e.g. fake-quantised) or the synapse's own."""
+        return (self.synapse.weight if weight is None else weight), (self.synapse.bias if bias is None else bias)
+
     def _fan_out(self, in_shape: tuple[int, ...]) -> Tensor:
         """Outputs reached by one event at each input position, ``[*spatial]``, times out channels."""
         raise NotImplementedError
@@ -399,19 +452,21 @@ class Conv(_Synapse):
         self.synapse = nn.Conv2d(in_channels, out_channels, kernel_size, stride=stride)
         self.neuron = SigmaDelta(activation, threshold, **delta_kwargs)
 
-    def plain(self, x: Tensor) -> Tensor:
-        return self.neuron.activation(self.synapse(x))
+    def plain(self, x: Tensor, *, weight: Tensor | None = None, bias: Tensor | None = None) -> Tensor:
+        w, b = self._params(weight, bias)
+        return self.neuron.activation(F.conv2d(x, w, b, self.synapse.stride))
 
     def out_shape(self, in_shape):
         c, h, w = in_shape
         k, s = self.synapse.kernel_size[0], self.synapse.stride[0]
         return (self.synapse.out_channels, (h - k) // s + 1, (w - k) // s + 1)
 
-    def forward(self, x, state=None, reset=None):
+    def forward(self, x, state=None, reset=None, *, weight=None, bias=None):
         _check_sequence(x, 5, "Conv")
+        w, b = self._params(weight, bias)
         # Linear synapse: one conv over all B*T event frames, no bias (it joins after sigma).
-        z = F.conv2d(x.flatten(0, 1), self.synapse.weight, None, self.synapse.stride).unflatten(0, x.shape[:2])
-        return self.neuron(z, self.synapse.bias.view(-1, 1, 1), state, reset)
+        z = F.conv2d(x.flatten(0, 1), w, None, self.synapse.stride).unflatten(0, x.shape[:2])
+        return self.neuron(z, b.view(-1, 1, 1), state, reset)
 
     def _fan_out(self, in_shape):
         _, h, w = in_shape
@@ -453,12 +508,13 @@ class Dense(_Linear):
         self.synapse = nn.Linear(in_features, out_features)
         self.neuron = SigmaDelta(activation, threshold, **delta_kwargs)
 
-    def plain(self, x: Tensor) -> Tensor:
-        return self.neuron.activation(self.synapse(x))
+    def plain(self, x: Tensor, *, weight: Tensor | None = None, bias: Tensor | None = None) -> Tensor:
+        return self.neuron.activation(F.linear(x, *self._params(weight, bias)))
 
-    def forward(self, x, state=None, reset=None):
+    def forward(self, x, state=None, reset=None, *, weight=None, bias=None):
         _check_sequence(x, 3, "Dense")
-        return self.neuron(F.linear(x, self.synapse.weight), self.synapse.bias, state, reset)
+        w, b = self._params(weight, bias)
+        return self.neuron(F.linear(x, w), b, state, reset)
 
 
 class Output(_Linear):
@@ -475,10 +531,11 @@ class Output(_Linear):
         self.synapse = nn.Linear(in_features, out_features)
         self.sigma = Sigma()
 
-    def plain(self, x: Tensor) -> Tensor:
-        return self.synapse(x)
+    def plain(self, x: Tensor, *, weight: Tensor | None = None, bias: Tensor | None = None) -> Tensor:
+        return F.linear(x, *self._params(weight, bias))
 
-    def forward(self, x, state=None, reset=None):
+    def forward(self, x, state=None, reset=None, *, weight=None, bias=None):
         _check_sequence(x, 3, "Output")
-        s, acc = self.sigma(F.linear(x, self.synapse.weight), None if state is None else {"acc": state["sigma"]}, reset)
-        return s + self.synapse.bias, {"sigma": acc["acc"]}
+        w, b = self._params(weight, bias)
+        s, acc = self.sigma(F.linear(x, w), None if state is None else {"acc": state["sigma"]}, reset)
+        return s + b, {"sigma": acc["acc"]}
