@@ -5,7 +5,8 @@
     python evaluate.py run=outputs/<run> env=close eval.starts=500
 
 Any other ``key=value`` overrides the run's saved config (e.g. ``model.threshold=0.25``).
-Writes ``eval_<env>_<seq>.json`` into the run dir. Bad input exits with code 2.
+Writes ``eval_<env>_<seq>.json`` into the run dir (``eval_<env>_<seq>_faults.json`` with
+``eval.augment=faults``). Bad input exits with code 2.
 """
 from __future__ import annotations
 

@@ -103,6 +103,49 @@ def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out:
     return failed
 
 
+#: Rows whose seed-0 run is also put through the robot protocol and a grid evaluation under
+#: camera faults: (row, what it was trained with).
+ROBOT_ROWS = {"far_variable_sd": "a clean camera", "far_variable_sd_faults": "camera faults (env.augment=faults)"}
+
+
+def run_robot(out: Path, suite: str, dry_run: bool) -> int:
+    """``python -m armnet_rl.deploy`` and ``evaluate.py eval.augment=faults`` on the robot rows."""
+    failed = 0
+    for name in ROBOT_ROWS:
+        d = out / suite / name / "s0"
+        if not (d / "eval.json").is_file():
+            continue
+        todo = []
+        if not (d / "robot_protocol.json").is_file():
+            todo.append([sys.executable, "-m", "armnet_rl.deploy", f"run={d}"])
+        if not any(d.glob("eval_*_faults.json")):
+            todo.append([sys.executable, str(ROOT / "evaluate.py"), f"run={d}", "eval.augment=faults"])
+        for cmd in todo:
+            print(" ".join(cmd), flush=True)
+            if not dry_run:
+                with open(d / "stdout.log", "a") as log:
+                    failed += subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT) != 0
+    return failed
+
+
+def robot_table(out: Path, suite: str) -> str:
+    lines = []
+    for name, trained in ROBOT_ROWS.items():
+        d = out / suite / name / "s0"
+        ev, rp = d / "eval.json", d / "robot_protocol.json"
+        faulty = sorted(d.glob("eval_*_faults.json"))
+        if not (ev.is_file() and rp.is_file() and faulty):
+            continue
+        clean, noisy, robot = (json.loads(f.read_text()) for f in (ev, faulty[0], rp))
+        lines.append(f"| {trained} | {clean['success_rate']:.1%} | {noisy['success_rate']:.1%} | "
+                     f"{robot['clean']['mean_final_distance_cm']:.2f} | {robot['with_faults']['mean_final_distance_cm']:.2f} |")
+    if not lines:
+        return ""
+    head = ("| sigma-delta, variable mode, trained with | grid centred, clean camera | grid centred, camera faults | "
+            "robot protocol (cm), clean | robot protocol (cm), faults + sway |")
+    return "\n".join([head, "|" + "---|" * 5, *lines]) + "\n"
+
+
 # ---------------------------------------------------------------------- the table
 def _results(out: Path, suite: str, row: Row, seeds) -> list[dict]:
     found = []
@@ -286,6 +329,12 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         "",
         md_table,
     ]
+    robot = robot_table(out, suite)
+    if robot:
+        text += ["On the robot (simulated): the far-view grid evaluated with the simulated camera faults "
+                 "(`evaluate.py eval.augment=faults`), and the robot protocol of `python -m armnet_rl.deploy` "
+                 "(8 starts near the panel's edges, at most 10 steps, mean final distance; paper: 3.4 cm on the "
+                 "real robot), with a clean camera and with camera faults plus arm sway and drift.", "", robot]
     by_view = views_table(stats)
     if by_view:
         text += ["One policy for all distances: the varying-distance rows on the grid at single view sides.", "",
@@ -336,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = [r for r in rows if r.name in args.only]
     t0 = time.time()
     failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run)
+    if not args.table_only:
+        failed += run_robot(args.out, args.suite, args.dry_run)
     if args.dry_run:
         return 0
     path = write_results(args.suite, SUITES[args.suite], args.out, args.results, None, time.time() - t0,

@@ -100,5 +100,6 @@ def reevaluate(argv: list[str]) -> dict:
     summary = eval_summary(cfg, res, payload["frames"])
     summary["selected"] = selected
     summary["run"] = str(run)
-    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}.json", summary)
+    faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"
+    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}.json", summary)
     return summary
