@@ -64,6 +64,9 @@ SUITES: dict[str, list[Row]] = {
         # with the simulated camera faults, beside far_variable_sd trained without them.
         Row("far_variable_sd_faults", "paper_variable", "far 40 cm, variable, sigma-delta, trained with camera faults",
             overrides=("env.augment=faults",)),
+        # The deployable variant for Lava-DL netx: ReLU dense layer, 8-bit weights in training.
+        Row("far_variable_sd_netx", "paper_variable", "far 40 cm, variable, sigma-delta netx variant (ReLU, 8-bit weights)",
+            overrides=("model=sigma_delta_netx",)),
     ],
 }
 
