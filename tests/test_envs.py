@@ -205,3 +205,21 @@ def test_rescaled_scene_keeps_the_panel_and_target(full_scene):
     assert small.pad_px == 800
     with pytest.raises(ValueError, match="px_per_cm"):
         full_scene.rescaled(0)
+
+
+def test_fine_action_set_moves_a_quarter_step_paid_per_cm(small_scene):
+    """env.actions=fine: actions 4-7 move by the fine step, their reward is scaled by length,
+    and the lattice the policy can reach is the fine one."""
+    env = _env_at(small_scene, (12.0, 8.0), fine_step_cm=1.0, success_radius_cm=0.75)
+    assert env.action_space.n == 8
+    x0 = env.unwrapped.task.positions[0, 0]
+    _, r, *_ = env.step(6)  # fine left: closer in x by 1 cm
+    assert r == pytest.approx(0.25) and env.unwrapped.task.positions[0, 0] == pytest.approx(x0 - 20.0)
+    _, r, *_ = env.step(7)  # fine right: back, farther
+    assert r == pytest.approx(-0.25)
+    _, r, *_ = env.step(LEFT)  # a coarse move keeps +1
+    assert r == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"integers in \[0, 8\)"):
+        env.unwrapped.task.step(np.array([8]))
+    with pytest.raises(ValueError, match="fine_step_cm"):
+        scenario_from("far", fine_step_cm=4.0)  # not finer than the step

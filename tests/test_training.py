@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -178,3 +179,16 @@ def test_varying_distance_run_is_evaluated_at_each_view(tmp_path, photo):
     assert (v20["step_cm"], v40["step_cm"]) == (2.0, 4.0) and v20["n_starts"] == v40["n_starts"] == 24
     # The lattice limit scales with the step: about 0.38 x step on a fine grid of starts.
     assert v20["lattice_limit_cm"] < v40["lattice_limit_cm"]
+
+
+def test_fine_action_set_trains_and_deploys_with_eight_actions(tmp_path, photo):
+    from armnet_rl.deploy import ArmController
+
+    cfg = make_cfg("model=ann", "env.actions=fine", "train.frames=160", *SMALL, *photo)
+    run_cfg(cfg, tmp_path)
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    # The reachable lattice is the 1 cm one: no start is farther than half its diagonal from it.
+    assert ev["lattice_limit_cm"] <= 0.5 ** 0.5 + 1e-9
+    controller = ArmController(tmp_path)
+    d = controller.step(np.zeros((60, 80, 3), np.uint8))
+    assert d.q_values.shape == (8,) and 0 <= d.action < 8

@@ -24,7 +24,7 @@ prioritized sampler works as in the fixed mode.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -77,6 +77,12 @@ def run_scenario(cfg, view_cm: float | None = None) -> Scenario:
     """The run's scenario (``env.scenario`` with the config's overrides), or it played at one
     view side ``view_cm`` (cm; see :meth:`Scenario.at_view`)."""
     scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
+    if cfg.env.actions == "fine":
+        # A quarter step (1 cm in the far view) puts the lattice 4x finer; the success radius
+        # shrinks with it, to just above the farthest a target can be from that lattice.
+        fine = scenario.step_cm / 4
+        radius = cfg.env.success_radius_cm or 0.75 * fine
+        scenario = replace(scenario, fine_step_cm=fine, success_radius_cm=radius)
     return scenario if view_cm is None else scenario.at_view(view_cm)
 
 
@@ -129,6 +135,7 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
     """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
     qnet = make_qnet(
         cfg.model.kind, cfg.seq.mode, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size,
+        n_actions=action_spec.shape[-1],
         threshold=cfg.model.threshold, input_threshold=cfg.model.input_threshold,
         learnable_threshold=cfg.model.learnable_threshold,
         scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,

@@ -51,6 +51,9 @@ class EnvConfig:
     final_reward_scale: Optional[float] = None
     success_reward: Optional[float] = None  # None: 10, the bonus for entering the success radius
     augment: str = "none"  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
+    # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
+    # quarter step (0.75 cm far) unless success_radius_cm is given
+    actions: str = "paper"
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 
@@ -189,6 +192,7 @@ def validate(cfg: DictConfig | Config) -> None:
     _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
     _choice(c.optim.lr_schedule, "optim.lr_schedule", ("constant", "cosine"))
     _choice(c.env.augment, "env.augment", ("none", "faults"))
+    _choice(c.env.actions, "env.actions", ("paper", "fine"))
     _choice(c.eval.augment, "eval.augment", ("none", "faults"))
     for name in ("env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",
                  "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",

@@ -53,7 +53,7 @@ class Decision:
     """What the controller decided for one frame."""
 
     action: int
-    q_values: np.ndarray  # [4]
+    q_values: np.ndarray  # [n_actions]: 4, or 8 with the fine action set
     centred: bool  # the policy wants to undo its last move: it is as close as its steps allow
     step: int  # decisions since reset(), this one included
     done: bool  # centred, or the step limit reached
@@ -97,7 +97,10 @@ class ArmController:
         self.size = int(cfg.env.obs_size)
         self.grey = bool(cfg.env.grey)
         m = cfg.model
+        from .agent import run_scenario
+
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
+                              n_actions=run_scenario(cfg).n_actions,
                               threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len,
                               learnable_threshold=m.learnable_threshold, scale_grad=m.scale_grad, tau_grad=m.tau_grad,
                               dense_activation=m.dense_activation, quantize_weights=m.quantize_weights)
@@ -153,8 +156,9 @@ class ArmController:
         self.steps += 1
         q = td["action_value"][0].cpu().numpy()
         action = int(q.argmax())
-        opposite = {0: 1, 1: 0, 2: 3, 3: 2}
-        centred = self.last_action is not None and opposite[self.last_action] == action
+        opposite = {0: 1, 1: 0, 2: 3, 3: 2}  # by direction; fine moves (4-7) undo fine moves
+        last = self.last_action
+        centred = last is not None and last // 4 == action // 4 and opposite[last % 4] == action % 4
         self.last_action = action
         return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps)
 
@@ -255,7 +259,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
             d = controller.step(cam.read())
             if d.centred:
                 break
-            arm.move(d.action, scenario.step_cm)
+            arm.move(d.action % 4, scenario.action_step_cm(d.action))
             path.append(arm.position_px.copy())
             if d.done:
                 break

@@ -38,8 +38,10 @@ __all__ = [
     "scenario_from",
 ]
 
-#: Action index -> name; moves are in image coordinates (y grows downwards).
+#: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
+#: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step.
 ACTIONS = ("up", "down", "left", "right")
+FINE_ACTIONS = ACTIONS + ("fine up", "fine down", "fine left", "fine right")
 _MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])
 
 
@@ -73,6 +75,10 @@ class Scenario:
             (bounded, so that one far failure does not swamp the Q-targets). A bonus of this size (default 5, five
             moves' worth) is what makes entering the radius clearly better than circling
             just outside it, which the +1/-1 move rewards alone pay almost as well.
+        fine_step_cm: the optional fine action set: four more actions that move by this step
+            (cm), so that the view can be placed between the points of the coarse lattice. A
+            move's +1/-1 reward is scaled by its length over ``step_cm``, so that a fine move
+            pays no more per cm than a coarse one. None: the paper's four moves.
         views_cm: varying distance: each episode draws its view side uniformly from these
             (cm), and its step, success radius and step limit scale with it (step and radius
             in proportion to the view, the step limit inversely), so that an episode at view
@@ -95,6 +101,15 @@ class Scenario:
     final_reward_scale: float = 5.0
     success_reward: float = 10.0
     views_cm: tuple[float, ...] | None = None
+    fine_step_cm: float | None = None
+
+    @property
+    def n_actions(self) -> int:
+        return 4 if self.fine_step_cm is None else 8
+
+    def action_step_cm(self, action: int) -> float:
+        """How far ``action`` moves the view (cm), in the direction ``ACTIONS[action % 4]``."""
+        return self.step_cm if action < 4 else self.fine_step_cm
 
     def at_view(self, view_cm: float) -> "Scenario":
         """This scenario played at one view side ``view_cm`` (cm): step and success radius in
@@ -102,7 +117,8 @@ class Scenario:
         k = float(view_cm) / self.view_cm
         return replace(self, name=f"{self.name}@{view_cm:g}cm", view_cm=float(view_cm), distance_cm=self.distance_cm * k,
                        step_cm=self.step_cm * k, success_radius_cm=self.success_radius_cm * k,
-                       max_steps=max(1, round(self.max_steps / k)), views_cm=None)
+                       max_steps=max(1, round(self.max_steps / k)), views_cm=None,
+                       fine_step_cm=None if self.fine_step_cm is None else self.fine_step_cm * k)
 
     @property
     def longest_episode(self) -> int:
@@ -124,6 +140,10 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
         if self.grid_spacing_cm is not None and not self.grid_spacing_cm > 0:
             raise ValueError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
+        if self.fine_step_cm is not None:
+            f = self.fine_step_cm
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < self.step_cm:
+                raise ValueError(f"scenario {self.name!r}: fine_step_cm must be a number in (0, step_cm={self.step_cm:g}), got {f!r}")
         if self.views_cm is not None:
             views = tuple(self.views_cm)
             if not views or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in views):
@@ -305,16 +325,19 @@ class PanelTask:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Move every env by its action; returns ``(reward, terminated, truncated)``, each ``[N]``."""
         actions = np.asarray(actions)
+        n = self.scenario.n_actions
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"actions must be {self.num_envs} integers in [0, 4), got {actions!r}")
-        if (actions < 0).any() or (actions > 3).any():
-            raise ValueError(f"actions must be integers in [0, 4), got {actions!r}")
+            raise ValueError(f"actions must be {self.num_envs} integers in [0, {n}), got {actions!r}")
+        if (actions < 0).any() or (actions >= n).any():
+            raise ValueError(f"actions must be integers in [0, {n}), got {actions!r}")
         before = self.distance_px()
-        self.moves = actions.copy()
-        self.positions = self.positions + _MOVES[actions] * self.step_px[:, None]
+        self.moves = actions % 4  # the direction (motion blur follows it)
+        # Fine moves (actions 4-7) go the same four ways by the fine step, paid per cm moved.
+        length = np.where(actions < 4, 1.0, (self.scenario.fine_step_cm or 0.0) / self.scenario.step_cm)
+        self.positions = self.positions + _MOVES[self.moves] * (self.step_px * length)[:, None]
         self.steps += 1
         after = self.distance_px()
-        reward = np.where(after < before, 1.0, -1.0)
+        reward = np.where(after < before, 1.0, -1.0) * length
         radius = self.radius_px
         success = after < radius
         terminated = success | ~self.on_panel(self.positions)
@@ -373,7 +396,8 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
         grey: one grey channel instead of RGB.
         **scenario_overrides: fields of :class:`Scenario` to change, e.g. ``step_cm=2.0``.
 
-    Observation: ``uint8 [C, obs_size, obs_size]``. Actions: 0 up, 1 down, 2 left, 3 right.
+    Observation: ``uint8 [C, obs_size, obs_size]``. Actions: 0 up, 1 down, 2 left, 3 right
+    (and 4-7 the same by the fine step, when the scenario has one).
     ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``.
     ``reset(options={"start_px": (x, y)})`` starts from a given position.
     """
@@ -388,7 +412,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
         self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
-        self.action_space = spaces.Discrete(4)
+        self.action_space = spaces.Discrete(self.task.scenario.n_actions)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -444,7 +468,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
-        self.single_action_space = spaces.Discrete(4)
+        self.single_action_space = spaces.Discrete(self.task.scenario.n_actions)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
 
@@ -503,7 +527,7 @@ def make_env(
 ):
     """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
 
-    Batch size ``[num_envs]``. Keys: ``"observation"`` uint8, ``"action"`` one-hot of 4,
+    Batch size ``[num_envs]``. Keys: ``"observation"`` uint8, ``"action"`` one-hot of 4 (8 with a fine step),
     ``"distance_cm"``, ``"success"``, ``"position_px"`` (from ``info``), ``"step_count"``, ``"episode_reward"``.
 
     Args:

@@ -103,7 +103,8 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     actor.train(was_training)
 
     # Each episode's step follows its view (the same for all but in the varying scenario).
-    step_px = scene.cm_to_px(scenario.step_cm) * views / scenario.view_cm
+    # With the fine action set the lattice is the fine step's (it divides the coarse one).
+    step_px = scene.cm_to_px(scenario.fine_step_cm or scenario.step_cm) * views / scenario.view_cm
     limit = lattice_limit_cm(starts, scene.target_px, step_px[:, None], scene.px_per_cm)
     result = {
         "success_rate": float(success.mean()),

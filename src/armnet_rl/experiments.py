@@ -58,6 +58,9 @@ SUITES: dict[str, list[Row]] = {
         # Beyond the paper's rows: one policy for all distances, and a second scene.
         Row("varying_sd", "varying", "views 20-40 cm drawn per episode, fixed, sigma-delta"),
         Row("varying_ann", "varying", "views 20-40 cm drawn per episode, fixed, ANN", overrides=("model=ann",)),
+        Row("fine_far_sd", "fine_far", "far 40 cm, fine action set (4 cm and 1 cm moves), fixed, sigma-delta"),
+        Row("fine_far_ann", "fine_far", "far 40 cm, fine action set (4 cm and 1 cm moves), fixed, ANN",
+            overrides=("model=ann",)),
         Row("photo_far_sd", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, sigma-delta"),
         Row("photo_far_ann", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, ANN", overrides=("model=ann",)),
         # For the robot protocol (python -m armnet_rl.deploy): the variable-mode policy trained
