@@ -339,9 +339,53 @@ def test_export_cli(tmp_path, capsys):
     assert main([f"run={tmp_path}", "netx"]) == 0
     assert NetxSim(tmp_path / "armnet_netx.h5").step(np.zeros((3, 40, 40), np.uint8)).shape == (4,)
     capsys.readouterr()
+    # A TanH run (the paper's net) is refused before any check, and writes nothing.
+    tanh = tmp_path / "tanh"
+    (tanh / "checkpoints").mkdir(parents=True)
+    torch.save({"version": CHECKPOINT_VERSION, "config": OmegaConf.to_container(make_cfg("model=sigma_delta", "eval.select_best=false"), resolve=True),
+                "frames": 0, "model": ArmNet("sigma_delta").state_dict(), "model_kind": "sigma_delta", "seq": "fixed"},
+               tanh / "checkpoints" / "last.pt")
     for argv, message in (([f"run={tmp_path}", "onnx"], "kind='ann'"), ([f"run={tmp_path}"], "expected run=PATH and one of"),
-                          (["run=/nonexistent", "netx"], "not a directory")):
+                          (["run=/nonexistent", "netx"], "not a directory"),
+                          ([f"run={tmp_path}", "onnx", "check"], "check is for netx"),
+                          ([f"run={tmp_path}", "netx", "check=0"], "check=0 is not valid"),
+                          ([f"run={tmp_path}", "netx", "check=5", "check=6"], "expected run=PATH and one of"),
+                          ([f"run={tanh}", "netx", "check=5"], "dense_activation='relu'")):
         with pytest.raises(SystemExit) as exc:
             main(argv)
         err = capsys.readouterr().err
         assert exc.value.code == 2 and err.startswith("error: ") and message in err and err.count("\n") == 1
+    assert not (tmp_path / "netx_check.json").exists() and not list(tanh.glob("*.h5")) and not list(tanh.glob("*.json"))
+
+
+def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, photo, capsys):
+    """``netx check=N`` on a briefly trained DQN run of the deployable variant (QAT, variable
+    mode): the run's selected weights play N greedy grid episodes in PyTorch, state carried and
+    reset after max_len frames, and the simulator, fed the same frames and reset at the same
+    frames, takes PyTorch's action on >= 99% of the steps (measured: all of them). About 10 s."""
+    import json
+
+    from armnet_rl.training import run
+    from test_training import SMALL, make_cfg
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # two shared cores; this net is faster without contention
+    try:
+        run(make_cfg("model=sigma_delta_netx", "seq=variable", "train.frames=160", *SMALL, *photo), tmp_path)
+        capsys.readouterr()
+        assert main([f"run={tmp_path}", "netx", "check=40"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    print(out)
+    assert out.count("\n") == 1 and str(tmp_path / "netx_check.json") in out
+    rep = json.loads((tmp_path / "netx_check.json").read_text())
+    assert rep["file"] == str(tmp_path / "armnet_netx.h5") and (tmp_path / "armnet_netx.h5").is_file()
+    assert rep["episodes"] == 40 and rep["steps"] >= rep["episodes"] and rep["max_len"] == 5
+    assert 0 <= rep["agreement"] <= 1 and rep["agreement"] >= 0.99  # QAT: the file is the model's network
+    assert 0 <= rep["median_abs_q_diff"] <= rep["max_abs_q_diff"] and rep["max_abs_q"] > 0
+    assert rep["median_abs_q_diff"] < 1e-5 * rep["max_abs_q"]  # in the model's Q units, the file's scale undone
+    assert 0 <= rep["centred"] <= rep["episodes"]
+    assert rep["resets"] > rep["episodes"]  # episodes outlast max_len: the mid-episode resets are checked too
+    best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)
+    assert rep["selected"]["frames"] == best["frames"]  # the weights evaluate.py reports on

@@ -13,7 +13,11 @@
 Command line (user errors print one line and exit 2)::
 
     python -m armnet_rl.export run=outputs/<run> netx     # -> <run>/armnet_netx.h5
+    python -m armnet_rl.export run=outputs/<run> netx check=100   # and -> <run>/netx_check.json
     python -m armnet_rl.export run=outputs/<run> onnx     # -> <run>/armnet.onnx (ANN runs)
+
+``check=N`` (``check`` alone: 100) runs the exported file in :mod:`armnet_rl.netx_sim` beside
+the run's PyTorch policy on ``N`` greedy episodes from the evaluation grid, see :func:`check_netx_run`.
 """
 from __future__ import annotations
 
@@ -28,7 +32,8 @@ from torch import nn
 from .models import INPUT_SCALE, ArmNet
 from .sdnn import WEIGHT_MANT, bias_mantissa, weight_mantissa
 
-__all__ = ["export_onnx", "check_onnx", "export_netx", "netx_reference", "netx_scaling", "NETX_LAYERS"]
+__all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "netx_reference", "netx_scaling",
+           "NETX_LAYERS"]
 
 #: The file's layers, in order: ``/layer/0`` is the input, ``/layer/6`` the Q-values.
 NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
@@ -302,31 +307,166 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
     return path
 
 
+# ------------------------------------------------------------------------------ check on episodes
+CHECK_EPISODES = 100
+
+
+@torch.no_grad()
+def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) -> dict:
+    """The netx file ``path`` beside the run's PyTorch policy, on episodes that policy plays.
+
+    ``qnet`` is the run's Q-module in variable mode (``ArmController(...).qnet``, a
+    :class:`~armnet_rl.qnet.SigmaDeltaQNet` holding the weights the file was written from). It
+    plays ``episodes`` greedy episodes of the run's scenario from starts spread over the
+    evaluation grid (``select_starts(grid_starts(...))``, as evaluation does; all of the grid if it
+    has fewer), one frame per decision, its state carried from frame to frame and reset at each
+    episode and after ``seq.max_len`` frames, as the run's policy acts (the module's own rule),
+    whatever ``seq.mode`` the run trained with. The camera is the evaluation's (``eval.augment``).
+    The simulator (:class:`~armnet_rl.netx_sim.NetxSim`) is then fed the same frames and reset at
+    the same frames; it does not act: both see what PyTorch's actions led to.
+
+    Returns ``steps``, ``episodes``, ``agreement`` (fraction of steps where the simulator's
+    argmax is PyTorch's), ``max_abs_q_diff`` / ``median_abs_q_diff`` (per step the largest
+    |Q difference| over the actions, in the model's Q units, the file's ``armnet_q_scale``
+    undone), ``max_abs_q`` (PyTorch's largest |Q|, for scale), ``centred`` (episodes PyTorch
+    centred), ``resets`` (state resets, episode starts and ``max_len`` resets together: more than
+    ``episodes`` once an episode outlasts ``max_len``), ``peak_state_bits`` and the settings used.
+    """
+    from omegaconf import OmegaConf
+    from torchrl.modules import QValueActor
+
+    from .agent import make_scene, make_train_env, run_scenario
+    from .envs import grid_starts
+    from .evaluation import _act_on_unfinished, select_starts
+    from .netx_sim import NetxSim
+    from .qnet import STEP_KEY, SigmaDeltaQNet
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"check={episodes!r} is not valid: expected an integer >= 1 (episodes)")
+    if not isinstance(qnet, SigmaDeltaQNet):
+        raise ValueError(f"the netx check needs the variable-mode sigma-delta Q-module, got {type(qnet).__name__}")
+    # The episodes are played in variable mode on the CPU, whatever the run trained with.
+    cfg = OmegaConf.merge(cfg, {"seq": {"mode": "variable"}, "device": "cpu"})
+    scene = make_scene(cfg)
+    scenario = run_scenario(cfg)
+    starts = select_starts(grid_starts(scene, scenario), episodes)
+    n = len(starts)
+    was_training = qnet.training
+    qnet.eval()
+    recorded: list[list[tuple[np.ndarray, bool, np.ndarray]]] = []  # per episode: (frame, reset, Q) per step
+    centred = 0
+    batch = cfg.eval.batch
+    for lo in range(0, n, batch):
+        chunk = starts[lo : lo + batch]
+        env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo)
+        env.append_transform(qnet.make_tensordict_primer())
+        actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=env.action_spec, action_space="one_hot")
+        episodes_here = [[] for _ in chunk]
+        td = env.reset()
+        finished = torch.zeros(len(chunk), dtype=torch.bool)
+        for _ in range(scenario.longest_episode):
+            td = _act_on_unfinished(actor, td, finished)
+            obs = td["observation"].cpu().numpy()
+            q = td["action_value"].cpu().double().numpy()
+            # The module counts frames since its last reset: 1 where it started from zero.
+            reset = (td.get(("next", *STEP_KEY)).reshape(-1) == 1).cpu().numpy()
+            for j in np.flatnonzero(~finished.numpy()):
+                episodes_here[j].append((obs[j].copy(), bool(reset[j]), q[j]))
+            out, td = env.step_and_maybe_reset(td)
+            nxt = out["next"].cpu()
+            done = nxt["done"].reshape(-1)
+            centred += int((nxt["success"].reshape(-1) & done & ~finished).sum())
+            finished |= done
+            if finished.all():
+                break
+        env.close()
+        recorded += episodes_here
+    qnet.train(was_training)
+
+    sim = NetxSim(path)
+    q_torch, q_sim, resets = [], [], 0
+    for steps in recorded:
+        for t, (frame, reset, q) in enumerate(steps):
+            if reset or t == 0:  # t == 0 is always a reset (is_init); the simulator starts from zero too
+                sim.reset()
+                resets += 1
+            q_sim.append(sim.step(frame))
+            q_torch.append(q)
+    q_torch, q_sim = np.stack(q_torch), np.stack(q_sim)
+    diff = np.abs(q_sim - q_torch).max(1)
+    return {
+        "file": str(path),
+        "episodes": n,
+        "steps": int(len(q_torch)),
+        "agreement": float((q_sim.argmax(1) == q_torch.argmax(1)).mean()),
+        "max_abs_q_diff": float(diff.max()),
+        "median_abs_q_diff": float(np.median(diff)),
+        "max_abs_q": float(np.abs(q_torch).max()),
+        "centred": centred,
+        "resets": resets,
+        "peak_state_bits": sim.peak_state_bits,
+        "scenario": scenario.name,
+        "max_len": cfg.seq.max_len,
+        "augment": cfg.eval.augment,
+        "starts": "select_starts(grid_starts)",
+    }
+
+
 # ------------------------------------------------------------------------------ CLI
+USAGE = "expected run=PATH and one of netx, onnx (netx: optionally check=N or check)"
+
+
+def _parse(argv: list[str]) -> tuple[str, str, int | None]:
+    """``run=PATH``, the format, and the check's episodes (None: no check)."""
+    runs = [a.split("=", 1)[1] for a in argv if a.startswith("run=")]
+    checks = [a for a in argv if a == "check" or a.startswith("check=")]
+    formats = [a for a in argv if not a.startswith("run=") and a not in checks]
+    if len(runs) != 1 or len(formats) != 1 or formats[0] not in ("netx", "onnx") or len(checks) > 1:
+        raise ValueError(f"arguments {argv} are not valid: {USAGE}")
+    episodes = None
+    if checks:
+        if formats[0] != "netx":
+            raise ValueError(f"{checks[0]} is for netx: the check runs the netx file in armnet_rl.netx_sim")
+        value = checks[0].partition("=")[2] or str(CHECK_EPISODES)
+        if not value.isdigit() or int(value) < 1:
+            raise ValueError(f"{checks[0]} is not valid: expected check=N, N an integer >= 1 (episodes)")
+        episodes = int(value)
+    return runs[0], formats[0], episodes
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m armnet_rl.export run=PATH netx|onnx``: export a run's trained weights into the run."""
+    """``python -m armnet_rl.export run=PATH netx [check=N]|onnx``: export a run's trained weights into the run."""
     from .cli import exit_on_user_error
 
     argv = sys.argv[1:] if argv is None else argv
     with exit_on_user_error():
-        runs = [a.split("=", 1)[1] for a in argv if a.startswith("run=")]
-        formats = [a for a in argv if not a.startswith("run=")]
-        if len(runs) != 1 or len(formats) != 1 or formats[0] not in ("netx", "onnx"):
-            raise ValueError(f"arguments {argv} are not valid: expected run=PATH and one of netx, onnx")
+        run, fmt, episodes = _parse(argv)
         from .deploy import ArmController
         from .reevaluate import load_run, trained_weights
+        from .training import write_json
 
-        run = Path(runs[0])
+        run = Path(run)
         cfg, payload = load_run(run)
+        weights, selected = trained_weights(run, cfg, payload, with_info=True)
         try:
-            net = ArmController.from_weights(cfg, trained_weights(run, cfg, payload)).qnet.net
+            controller = ArmController.from_weights(cfg, weights)
         except RuntimeError as exc:  # weights that do not fit the run's model: a user error
             raise ValueError(str(exc)) from None
-        if formats[0] == "netx":
-            out = export_netx(net, run / "armnet_netx.h5")
-        else:
-            out = export_onnx(net, run / "armnet.onnx")
-        print(out)
+        net = controller.qnet.net
+        if fmt == "onnx":
+            print(export_onnx(net, run / "armnet.onnx"))
+            return 0
+        out = export_netx(net, run / "armnet_netx.h5")  # refuses a TanH or ANN run first
+        if episodes is None:
+            print(out)
+            return 0
+        report = check_netx_run(cfg, controller.qnet, out, episodes)
+        report["selected"] = selected
+        write_json(run / "netx_check.json", report)
+        print(f"{out}: on {report['steps']} steps of {report['episodes']} episodes the simulator took PyTorch's action "
+              f"{report['agreement']:.2%} of the time, |dQ| max {report['max_abs_q_diff']:.2e} median "
+              f"{report['median_abs_q_diff']:.2e} (|Q| up to {report['max_abs_q']:.3g}); PyTorch centred "
+              f"{report['centred']}/{report['episodes']}; {run / 'netx_check.json'}")
     return 0
 
 
