@@ -134,6 +134,34 @@ def run_robot(out: Path, suite: str, dry_run: bool) -> int:
     return failed
 
 
+NETX_ROW = "far_variable_sd_netx"
+
+
+def run_netx_check(out: Path, suite: str, dry_run: bool, episodes: int = 200) -> int:
+    """Export the netx row's policy and check the simulator on its episodes (``netx_check.json``)."""
+    d = out / suite / NETX_ROW / "s0"
+    if not (d / "eval.json").is_file() or (d / "netx_check.json").is_file():
+        return 0
+    cmd = [sys.executable, "-m", "armnet_rl.export", f"run={d}", "netx", f"check={episodes}"]
+    print(" ".join(cmd), flush=True)
+    if dry_run:
+        return 0
+    with open(d / "stdout.log", "a") as log:
+        return int(subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT) != 0)
+
+
+def netx_text(out: Path, suite: str) -> list[str]:
+    f = out / suite / NETX_ROW / "s0" / "netx_check.json"
+    if not f.is_file():
+        return []
+    c = json.loads(f.read_text())
+    return [f"Export to Lava-DL netx (`python -m armnet_rl.export run=... netx check={c['episodes']}`, row "
+            f"{NETX_ROW}, seed 0): on {c['episodes']} greedy episodes ({c['steps']} steps) of the trained policy "
+            f"the numpy fixed-point simulator of the exported file took the PyTorch model's action on "
+            f"{c['agreement']:.2%} of the steps (max |dQ| {c['max_abs_q_diff']:.3g}, median {c['median_abs_q_diff']:.3g}, "
+            f"|Q| up to {c['max_abs_q']:.3g}); states need {c['peak_state_bits']} bits.", ""]
+
+
 def robot_table(out: Path, suite: str) -> str:
     lines = []
     for name, trained in ROBOT_ROWS.items():
@@ -341,6 +369,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
                  "(`evaluate.py eval.augment=faults`), and the robot protocol of `python -m armnet_rl.deploy` "
                  "(8 starts near the panel's edges, at most 10 steps, mean final distance; paper: 3.4 cm on the "
                  "real robot), with a clean camera and with camera faults plus arm sway and drift.", "", robot]
+    text += netx_text(out, suite)
     by_view = views_table(stats)
     if by_view:
         text += ["One policy for all distances: the varying-distance rows on the grid at single view sides.", "",
@@ -393,6 +422,7 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run)
     if not args.table_only:
         failed += run_robot(args.out, args.suite, args.dry_run)
+        failed += run_netx_check(args.out, args.suite, args.dry_run)
     if args.dry_run:
         return 0
     path = write_results(args.suite, SUITES[args.suite], args.out, args.results, None, time.time() - t0,
