@@ -192,3 +192,17 @@ def test_fine_action_set_trains_and_deploys_with_eight_actions(tmp_path, photo):
     controller = ArmController(tmp_path)
     d = controller.step(np.zeros((60, 80, 3), np.uint8))
     assert d.q_values.shape == (8,) and 0 <= d.action < 8
+
+
+def test_varying_run_resumes_with_each_episodes_view(tmp_path, photo):
+    """The checkpoint keeps each env's view: a resumed varying run equals an uninterrupted one."""
+    args = ("model=ann", "env=varying", "env.scene.px_per_cm=10", "train.frames=320", *SMALL, *photo)
+    run_cfg(make_cfg(*args), tmp_path / "whole")
+    run_cfg(make_cfg(*args), tmp_path / "cut", interrupt_at=160)
+    run_cfg(make_cfg(*args, "resume=true"), tmp_path / "cut")
+    whole, cut = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("whole", "cut"))
+    assert whole["success_rate"] == cut["success_rate"] and whole["mean_error_cm"] == cut["mean_error_cm"]
+    a, b = (torch.load(tmp_path / d / "checkpoints" / "last.pt", weights_only=False) for d in ("whole", "cut"))
+    assert np.array_equal(a["task"]["view"], b["task"]["view"])
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k

@@ -1,7 +1,8 @@
 """Typed configuration of a training run (Hydra structured configs).
 
 The schema below is registered in Hydra's ConfigStore as ``base_config``; ``conf/config.yaml``
-composes it with the groups ``env`` (far, close), ``model`` (sigma_delta, sigma_delta_relu, ann) and ``seq``
+composes it with the groups ``env`` (far, close, varying), ``model`` (sigma_delta, sigma_delta_relu,
+sigma_delta_netx, ann) and ``seq``
 (fixed, variable). Hydra rejects unknown keys and wrong types when it composes; the checks
 that need values (budgets > 0, names from a list) are in :func:`validate`.
 
@@ -215,6 +216,10 @@ def validate(cfg: DictConfig | Config) -> None:
             _positive(getattr(c.env, name), f"env.{name}", allow_zero=True)
     if c.env.scene.px_per_cm is not None:
         _positive(c.env.scene.px_per_cm, "env.scene.px_per_cm")
+    elif c.env.scenario == "varying":
+        # One camera table per view, each as large as the padded scene: 6 GB at 100 px/cm.
+        raise ConfigError("env.scenario=varying needs env.scene.px_per_cm (e.g. 40, as env=varying sets): "
+                          "got None, which would build 21 full-resolution camera tables")
     for v in c.eval.views_cm:
         _positive(v, "eval.views_cm[...]")
     if c.eval.starts is not None:

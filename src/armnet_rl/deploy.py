@@ -41,22 +41,25 @@ class Camera(Protocol):
 
 
 class Arm(Protocol):
-    """An arm that moves the camera parallel to the panel: ``move(action, step_cm)``.
+    """An arm that moves the camera parallel to the panel: ``move(direction, step_cm)``.
 
-    ``action`` 0 up, 1 down, 2 left, 3 right, as seen in the camera image."""
+    ``direction`` 0 up, 1 down, 2 left, 3 right, as seen in the camera image; ``step_cm`` how
+    far (``Decision.direction`` and ``Decision.step_cm`` give both for any action set)."""
 
-    def move(self, action: int, step_cm: float) -> None: ...
+    def move(self, direction: int, step_cm: float) -> None: ...
 
 
 @dataclass
 class Decision:
     """What the controller decided for one frame."""
 
-    action: int
+    action: int  # 0-3 up, down, left, right; 4-7 the same by the fine step (env.actions=fine)
     q_values: np.ndarray  # [n_actions]: 4, or 8 with the fine action set
     centred: bool  # the policy wants to undo its last move: it is as close as its steps allow
     step: int  # decisions since reset(), this one included
     done: bool  # centred, or the step limit reached
+    direction: int = 0  # 0 up, 1 down, 2 left, 3 right: what Arm.move takes
+    step_cm: float = 0.0  # how far to move: the run's step, or its fine step for actions 4-7
 
 
 class ArmController:
@@ -99,8 +102,9 @@ class ArmController:
         m = cfg.model
         from .agent import run_scenario
 
+        self.scenario = run_scenario(cfg)
         self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
-                              n_actions=run_scenario(cfg).n_actions,
+                              n_actions=self.scenario.n_actions,
                               threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len,
                               learnable_threshold=m.learnable_threshold, scale_grad=m.scale_grad, tau_grad=m.tau_grad,
                               dense_activation=m.dense_activation, quantize_weights=m.quantize_weights)
@@ -160,7 +164,8 @@ class ArmController:
         last = self.last_action
         centred = last is not None and last // 4 == action // 4 and opposite[last % 4] == action % 4
         self.last_action = action
-        return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps)
+        return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps,
+                        direction=action % 4, step_cm=self.scenario.action_step_cm(action))
 
 
 # ---------------------------------------------------------------------- simulated robot
@@ -179,10 +184,10 @@ class SimulatedArm:
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     last_move: int | None = None
 
-    def move(self, action: int, step_cm: float) -> None:
-        move_cm = _MOVES[int(action)] * step_cm + np.asarray(self.drift_cm) + self.rng.normal(0, self.sway_cm, 2)
+    def move(self, direction: int, step_cm: float) -> None:
+        move_cm = _MOVES[int(direction)] * step_cm + np.asarray(self.drift_cm) + self.rng.normal(0, self.sway_cm, 2)
         self.position_px = self.position_px + move_cm * self.scene.px_per_cm
-        self.last_move = int(action)
+        self.last_move = int(direction)
 
     def distance_cm(self) -> float:
         return float(np.hypot(*(self.position_px - np.asarray(self.scene.target_px)))) / self.scene.px_per_cm
@@ -259,7 +264,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
             d = controller.step(cam.read())
             if d.centred:
                 break
-            arm.move(d.action % 4, scenario.action_step_cm(d.action))
+            arm.move(d.direction, d.step_cm)
             path.append(arm.position_px.copy())
             if d.done:
                 break

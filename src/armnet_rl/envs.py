@@ -206,7 +206,7 @@ class PanelTask:
     Positions are px of the unpadded scene, float64. All methods work on whole arrays.
 
     Rewards (as the paper): +1 for a move that brings ``p`` closer to the target, -1
-    otherwise; at the end of an episode (any end) a final reward
+    otherwise (a fine move: +-fine_step / step); at the end of an episode (any end) a final reward
     ``final_reward_scale * clip(1 - d_final / success_radius, -1, 1)`` is added (``d_final``
     the final distance): positive inside the success radius, negative and growing with the
     distance outside it, down to ``-final_reward_scale``.
@@ -398,7 +398,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     Observation: ``uint8 [C, obs_size, obs_size]``. Actions: 0 up, 1 down, 2 left, 3 right
     (and 4-7 the same by the fine step, when the scenario has one).
-    ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``.
+    ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``, ``view_cm``.
     ``reset(options={"start_px": (x, y)})`` starts from a given position.
     """
 

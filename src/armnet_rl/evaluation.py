@@ -29,8 +29,10 @@ def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
     return all_starts[idx]
 
 
-def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px: float, px_per_cm: float) -> np.ndarray:
-    """Best reachable final distance (cm) of each start ``[N, 2]``: its lattice's nearest point."""
+def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px, px_per_cm: float) -> np.ndarray:
+    """Best reachable final distance (cm) of each start ``[N, 2]``: its lattice's nearest point.
+
+    ``step_px``: the lattice spacing, one number or one per start ``[N, 1]``."""
     off = np.mod(np.asarray(target_px)[None, :] - starts_px, step_px)
     off = np.minimum(off, step_px - off)
     return np.hypot(off[:, 0], off[:, 1]) / px_per_cm
@@ -120,6 +122,18 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     }
     result.update(_activity_fields(activity, qnet))
     return result
+
+
+def evaluate_views(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict:
+    """The grid evaluation at each view side of ``cfg.eval.views_cm`` (a varying-distance run):
+    ``{"<view>": {success_rate, mean_error_cm, ...}}``."""
+    keys = ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_cm", "n_starts", "mean_steps",
+            "step_cm", "synops_exact_per_decision")
+    out = {}
+    for v in cfg.eval.views_cm:
+        r = evaluate(cfg, actor, qnet, scene, starts, view_cm=v)
+        out[f"{v:g}"] = {k: r[k] for k in keys}
+    return out
 
 
 def _act_on_unfinished(actor, td, finished: torch.Tensor):
@@ -215,7 +229,7 @@ def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
 
     Returns ``positions`` ``[T + 1, 2]`` px (start first), ``frames`` ``[T + 1, C, H, W]``
     uint8 (the newest camera frame at each position), ``actions`` ``[T]`` (0 up, 1 down, 2
-    left, 3 right), ``distance_cm`` ``[T + 1]`` and ``success``.
+    left, 3 right; 4-7 the fine moves, ``envs.FINE_ACTIONS``), ``distance_cm`` ``[T + 1]`` and ``success``.
     """
     from .agent import make_train_env, run_scenario
 

@@ -87,6 +87,18 @@ def train_command(row: Row, seed: int, directory: Path) -> list[str]:
     return cmd
 
 
+def _call(cmd: list[str], log) -> int:
+    """Run ``cmd`` from the repository root. On Ctrl-C the child (which got the SIGINT too)
+    is waited for, so that train.py writes its checkpoint, and the runner stops."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.wait()
+        print("interrupted: run the same command again to go on where the runs stopped", file=sys.stderr)
+        sys.exit(130)
+
+
 def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out: Path, dry_run: bool) -> int:
     """Train every (row, seed) without an ``eval.json``; returns the number of failed runs."""
     failed = 0
@@ -100,10 +112,11 @@ def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out:
             if dry_run:
                 continue
             d.mkdir(parents=True, exist_ok=True)
-            (d / "commit.txt").write_text(_commit() + "\n")  # the code this run trained with
+            with open(d / "commit.txt", "a") as f:  # the code this run trained with (one line per start)
+                f.write(_commit() + "\n")
             t0 = time.time()
             with open(d / "stdout.log", "a") as log:
-                rc = subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+                rc = _call(cmd, log)
             print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
             failed += rc != 0
     return failed
@@ -130,7 +143,7 @@ def run_robot(out: Path, suite: str, dry_run: bool) -> int:
             print(" ".join(cmd), flush=True)
             if not dry_run:
                 with open(d / "stdout.log", "a") as log:
-                    failed += subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT) != 0
+                    failed += _call(cmd, log) != 0
     return failed
 
 
@@ -147,7 +160,7 @@ def run_netx_check(out: Path, suite: str, dry_run: bool, episodes: int = 200) ->
     if dry_run:
         return 0
     with open(d / "stdout.log", "a") as log:
-        return int(subprocess.call(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT) != 0)
+        return int(_call(cmd, log) != 0)
 
 
 def netx_text(out: Path, suite: str) -> list[str]:
@@ -244,7 +257,8 @@ def _run_commits(stats: list[dict]) -> set[str]:
     for s in stats:
         for r in s["results"]:
             f = Path(r["_dir"]) / "commit.txt"
-            found.add(f.read_text().strip() if f.is_file() else "unknown")
+            found.update(f.read_text().split("\n") if f.is_file() else ["unknown"])
+    found.discard("")
     return found
 
 

@@ -79,7 +79,7 @@ def reevaluate(argv: list[str]) -> dict:
     import torch
 
     from . import agent as A
-    from .evaluation import evaluate, select_starts
+    from .evaluation import evaluate, evaluate_views, select_starts
     from .envs import grid_starts
 
     run, dotlist = parse_args(argv)
@@ -99,6 +99,9 @@ def reevaluate(argv: list[str]) -> dict:
         res = evaluate(cfg, actor, qnet, scene, starts)
     summary = eval_summary(cfg, res, payload["frames"])
     summary["selected"] = selected
+    if cfg.eval.views_cm:
+        with torch.no_grad():
+            summary["by_view"] = evaluate_views(cfg, actor, qnet, scene, starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"
     write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}.json", summary)

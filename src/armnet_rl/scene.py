@@ -105,7 +105,8 @@ class PanelScene:
         return float(cm) * self.px_per_cm
 
     def rescaled(self, px_per_cm: float) -> "PanelScene":
-        """The same panel resampled to ``px_per_cm`` (INTER_AREA), target and padding scaled.
+        """The same panel resampled to ``px_per_cm`` (INTER_AREA down, INTER_LINEAR up), target
+        and padding scaled.
 
         Made once per scale and kept on this scene, so that cameras on it share their tables.
         """

@@ -28,8 +28,9 @@ from omegaconf import OmegaConf
 
 from . import agent as A
 from .config import ConfigError, validate
+from .camera import Camera
 from .envs import grid_starts
-from .evaluation import evaluate, plot_final_positions, select_starts
+from .evaluation import evaluate, evaluate_views, plot_final_positions, select_starts
 
 __all__ = ["run", "RunError"]
 
@@ -112,7 +113,8 @@ def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
         "collector": p.collector.state_dict(),
         "carrier": p.collector._carrier.clone(),
         "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
-                 "gains": task.gains.copy(), "moves": task.moves.copy(), "rng": vec.np_random.bit_generator.state},
+                 "gains": task.gains.copy(), "moves": task.moves.copy(), "view": task.view.copy(),
+                 "rng": vec.np_random.bit_generator.state},
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
         "best": p.best,
@@ -173,6 +175,7 @@ def restore(p: Parts, payload: dict, run_dir: Path) -> int:
     t = payload["task"]
     task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
     task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
+    task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         p.agent.buffer.loads(run_dir / "checkpoints" / payload["buffer_dir"])
@@ -280,6 +283,8 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
             OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
     validate(cfg)
     p = build(cfg, run_dir)
+    for v in cfg.eval.views_cm:
+        Camera(p.scene, v, out_size=cfg.env.obs_size)  # a view that does not fit fails now, not after training
     frames = restore(p, payload, run_dir) if payload else 0
     if payload:
         print(f"resuming {run_dir} at frame {frames}", file=sys.stderr)
@@ -383,14 +388,8 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     summary["selected"] = selected
     summary["train_time_s"] = round(train_time_s, 2)
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
-    # A varying-distance run is also evaluated on the grid at each of eval.views_cm.
-    by_view = {}
-    for v in cfg.eval.views_cm:
-        r = evaluate(cfg, p.actor, p.qnet, p.scene, starts, view_cm=v)
-        by_view[f"{v:g}"] = {k: r[k] for k in ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_cm",
-                                                "n_starts", "mean_steps", "step_cm", "synops_exact_per_decision")}
-    if by_view:
-        summary["by_view"] = by_view
+    if cfg.eval.views_cm:
+        summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
     plot_final_positions(p.scene, res, run_dir / "final_positions.png",
