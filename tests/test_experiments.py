@@ -25,7 +25,7 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
     assert ev["model"] == "ann" and ev["frames"] == 160 and (ev_path.parent / "commit.txt").is_file()
     md = (res / "tiny.md").read_text()
     line = next(x for x in md.splitlines() if x.startswith("| tiny far ANN"))
-    assert f"{ev['success_rate'] * 100:.1f}%" in line and f"{ev['mean_error_cm']:.2f}" in line and "99.5%, 1.6 cm" in line
+    assert f"{ev['success_rate'] * 100:.2f}%" in line and f"{ev['mean_error_cm']:.2f}" in line and "99.5%, 1.6 cm" in line
     assert (res / "figures" / "tiny_tiny_ann_final_positions.png").is_file()
     assert (res / "figures" / "tiny_learning_curves.png").is_file()
     text = readme.read_text()

@@ -184,7 +184,7 @@ def robot_table(out: Path, suite: str) -> str:
         if not (ev.is_file() and rp.is_file() and faulty):
             continue
         clean, noisy, robot = (json.loads(f.read_text()) for f in (ev, faulty[0], rp))
-        lines.append(f"| {trained} | {clean['success_rate']:.1%} | {noisy['success_rate']:.1%} | "
+        lines.append(f"| {trained} | {clean['success_rate']:.2%} | {noisy['success_rate']:.2%} | "
                      f"{robot['clean']['mean_final_distance_cm']:.2f} | {robot['with_faults']['mean_final_distance_cm']:.2f} |")
     if not lines:
         return ""
@@ -280,7 +280,7 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
         syn = [r.get("synops_exact_per_decision") for r in ok] if sd else []
         cells = [
             row.label, ", ".join(str(r["seed"]) for r in ok) or "-", str(first.get("n_starts", "")),
-            f"{first.get('frames', 0):,}" if ok else "", _spread(sr, ".1f", 100) + ("%" if ok else ""),
+            f"{first.get('frames', 0):,}" if ok else "", _spread(sr, ".2f", 100) + ("%" if ok else ""),
             _spread(err, ".2f"), _spread(lim, ".2f") if ok else "", paper, _spread(t, ".1f") if ok else "",
             _time_to(ok, 0.99),
             _k(statistics.fmean(syn)) if syn else ("= MACs" if ok else ""),
@@ -300,7 +300,7 @@ def views_table(stats: list[dict]) -> str:
         for r in s["results"]:
             for view, v in r.get("by_view", {}).items():
                 lines.append(f"| {s['row'].name} | {r['seed']} | {view} | {v['step_cm']:g} | {v['n_starts']} | "
-                             f"{v['success_rate']:.1%} | {v['mean_error_cm']:.2f} | {v['lattice_limit_cm']:.2f} |")
+                             f"{v['success_rate']:.2%} | {v['mean_error_cm']:.2f} | {v['lattice_limit_cm']:.2f} |")
     if not lines:
         return ""
     head = "| row | seed | view (cm) | step (cm) | starts | centred | mean error (cm) | lattice limit (cm) |"
