@@ -6,7 +6,8 @@ every (row, seed) that has no ``eval.json`` yet, as a ``train.py`` subprocess wr
 ``outputs/experiments/<suite>/<row>/s<seed>`` (a run that was cut off resumes from its last
 checkpoint), then writes ``results/<suite>.md`` with the table (ours beside the paper's), the
 machine, commit, seeds and wall time, copies the figures it cites into ``results/figures/``
-and puts the table into README.md between the ``results`` markers.
+and puts the table into README.md between the ``results`` markers. The replay-buffer dump of
+a finished run (about 1.9 GB) is deleted; its weights stay.
 
     python -m armnet_rl.experiments paper                 # run what is missing, write the table
     python -m armnet_rl.experiments paper --table-only    # only rewrite the table from the runs
@@ -119,6 +120,11 @@ def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out:
                 rc = _call(cmd, log)
             print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
             failed += rc != 0
+            if rc == 0 and (d / "eval.json").is_file():
+                # A finished run needs no replay buffer to resume: at 1.9 GB per run, a suite's
+                # dumps would fill the disk. The weights (last.pt, best.pt) stay.
+                for dump in (d / "checkpoints").glob("buffer-*"):
+                    shutil.rmtree(dump, ignore_errors=True)
     return failed
 
 
