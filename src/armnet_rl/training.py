@@ -178,7 +178,11 @@ def restore(p: Parts, payload: dict, run_dir: Path) -> int:
     task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
-        p.agent.buffer.loads(run_dir / "checkpoints" / payload["buffer_dir"])
+        dump = run_dir / "checkpoints" / payload["buffer_dir"]
+        if not dump.is_dir():
+            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
+                           "deletes it once a run has finished): an exact resume needs it; start a new run instead")
+        p.agent.buffer.loads(dump)
     p.best = payload.get("best")
     r = payload["rng"]
     torch.set_rng_state(r["torch"])
