@@ -218,6 +218,16 @@ def _spread(values: list[float], fmt: str, scale: float = 1.0) -> str:
     return f"{format(m, fmt)} ± {format(statistics.stdev(values) * scale, fmt)}"
 
 
+def _mean(results: list[dict], key: str) -> float | None:
+    values = [r[key] for r in results if r.get(key) is not None]
+    return statistics.fmean(values) if values else None
+
+
+def _resumed(result: dict) -> bool:
+    log = Path(result["_dir"]) / "stdout.log"
+    return log.is_file() and "resuming " in log.read_text(errors="replace")
+
+
 def _time_to(results: list[dict], rate: float) -> str:
     """Training minutes until the validation success first reached ``rate``, per seed."""
     import csv
@@ -279,7 +289,8 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
         sr = [r["success_rate"] for r in ok]
         err = [r["mean_error_cm"] for r in ok]
         lim = [r["lattice_limit_cm"] for r in ok]
-        t = [r.get("train_time_s", 0.0) / 60 for r in ok]
+        # A resumed run's train_time_s counts only its last segment: leave it out of the mean.
+        t = [r.get("train_time_s", 0.0) / 60 for r in ok if not _resumed(r)]
         paper = "" if row.paper is None else f"{row.paper[0]:.1%}, {row.paper[1]} cm"
         first = ok[0] if ok else {}
         sd = first.get("model") == "sigma_delta"
@@ -287,11 +298,13 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
         cells = [
             row.label, ", ".join(str(r["seed"]) for r in ok) or "-", str(first.get("n_starts", "")),
             f"{first.get('frames', 0):,}" if ok else "", _spread(sr, ".2f", 100) + ("%" if ok else ""),
-            _spread(err, ".2f"), _spread(lim, ".2f") if ok else "", paper, _spread(t, ".1f") if ok else "",
+            _spread(err, ".2f"), _spread(lim, ".2f") if ok else "", paper,
+            (_spread(t, ".1f") if t else "") + (" (resumed: " + ", ".join(str(r["seed"]) for r in ok if _resumed(r)) + ")"
+                                                 if any(_resumed(r) for r in ok) else ""),
             _time_to(ok, 0.99),
             _k(statistics.fmean(syn)) if syn else ("= MACs" if ok else ""),
-            _k(first.get("synops_exact_per_first_frame")) if sd else "",
-            _k(first.get("synops_exact_per_later_frame")) if sd else "",
+            _k(_mean(ok, "synops_exact_per_first_frame")) if sd else "",
+            _k(_mean(ok, "synops_exact_per_later_frame")) if sd else "",
             _k(first.get("ann_macs_per_decision")),
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -378,8 +391,9 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         "a fixed-mode decision runs 5 frames from the zero state, a variable-mode decision one frame with the "
         "state carried. The ANN's MACs are per frame, and a decision is one frame.",
         "- Train time: wall-clock minutes of training (periodic validations and checkpoints included, the final "
-        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each; 'to 99%': minutes until "
-        "the periodic validation (256 random starts) first reached 99%, per seed.",
+        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each (a seed marked resumed was "
+        "cut off and resumed from its last checkpoint; its time is left out); 'to 99%': minutes until the periodic "
+        "validation (256 random starts) first reached 99%, per seed.",
         "",
         md_table,
     ]
