@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from armnet_rl.augment import CameraFaults
-from armnet_rl.deploy import ArmController, SimulatedArm, SimulatedCamera, edge_starts, run_protocol
+from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
+                              run_protocol)
 from test_training import ROOT, SMALL, make_cfg
 
 
@@ -81,12 +82,23 @@ def test_simulated_camera_faults_and_arm_errors(small_scene):
     assert not np.allclose(swaying.position_px, [680.0, 500.0])
 
 
+def test_reach_limit_is_the_best_point_within_the_step_budget(small_scene):
+    t, ppc = np.asarray(small_scene.target_px, dtype=float), small_scene.px_per_cm
+    assert reach_limit_cm(small_scene, t, 4.0, 10) == 0.0
+    assert reach_limit_cm(small_scene, t + [50 * ppc, 0], 4.0, 10) == pytest.approx(10.0)  # 10 steps of 4 cm short
+    assert reach_limit_cm(small_scene, t + [2 * ppc, 0], 4.0, 10) == pytest.approx(2.0)  # between two lattice points
+    # The budget is shared by both axes: 8 cm off and 40 cm off needs 12 moves; 1 + 9 leave (4, 4) cm.
+    assert reach_limit_cm(small_scene, t + [8 * ppc, 40 * ppc], 4.0, 10) == pytest.approx(4 * 2 ** 0.5)
+
+
 def test_robot_protocol_and_cli(trained_run, small_scene):
     ctl = ArmController(trained_run, max_steps=10)
     starts = edge_starts(small_scene, 8)
     assert starts.shape == (8, 2)
     res = run_protocol(ctl, small_scene, starts, faults=False)
     assert len(res["final_distance_cm"]) == 8 and all(len(p) <= 11 for p in res["paths"])
+    # A clean arm lands exactly on its lattice, so no start ends below what 10 steps can reach.
+    assert all(f >= lim - 1e-9 for f, lim in zip(res["final_distance_cm"], res["reach_limit_cm"]))
     r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", f"run={trained_run}", "starts=4"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]

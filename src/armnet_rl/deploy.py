@@ -247,6 +247,20 @@ def edge_starts(scene: PanelScene, n: int = 8, margin_cm: float = 8.0) -> np.nda
     return np.round(np.array(pts))
 
 
+def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int) -> float:
+    """The best final distance (cm) any policy can reach from ``start_px`` in ``max_steps`` moves.
+
+    The moves are the four axis steps of ``step_cm``, so the reachable points are the lattice
+    points ``start + step * (i, j)`` with ``|i| + |j| <= max_steps``. From the panel's far edges
+    the target is further than ``max_steps`` steps away, and no policy gets below this bound.
+    """
+    k = np.arange(-max_steps, max_steps + 1)
+    i, j = np.meshgrid(k, k)
+    ok = np.abs(i) + np.abs(j) <= max_steps
+    d = (np.asarray(start_px, dtype=np.float64) - np.asarray(scene.target_px)) / scene.px_per_cm
+    return float(np.hypot(d[0] + step_cm * i[ok], d[1] + step_cm * j[ok]).min())
+
+
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
     """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
     from .agent import run_scenario
@@ -270,7 +284,9 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
                 break
         finals.append(arm.distance_cm())
         paths.append(np.array(path))
-    return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths}
+    limit = [reach_limit_cm(scene, s, scenario.step_cm, controller.max_steps) for s in starts]
+    return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths,
+            "mean_reach_limit_cm": float(np.mean(limit)), "reach_limit_cm": limit}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -303,11 +319,12 @@ def main(argv: list[str] | None = None) -> int:
     _plot(scene, starts, out, run / "robot_protocol.png")
     report = {k: {"mean_final_distance_cm": v["mean_final_distance_cm"], "final_distance_cm": v["final_distance_cm"]}
               for k, v in out.items()}
-    report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4)
+    report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4,
+                  mean_reach_limit_cm=out["clean"]["mean_reach_limit_cm"], reach_limit_cm=out["clean"]["reach_limit_cm"])
     (run / "robot_protocol.json").write_text(json.dumps(report, indent=2))
     print(f"clean camera: {report['clean']['mean_final_distance_cm']:.2f} cm, with faults: "
           f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
-          f"(paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")
+          f"(best reachable in {max_steps} steps: {report['mean_reach_limit_cm']:.2f} cm; paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")
     return 0
 
 

@@ -181,6 +181,10 @@ def netx_text(out: Path, suite: str) -> list[str]:
             f"|Q| up to {c['max_abs_q']:.3g}); states need {c['peak_state_bits']} bits.", ""]
 
 
+def _fmt(x, spec: str) -> str:
+    return "" if x is None else format(x, spec)
+
+
 def robot_table(out: Path, suite: str) -> str:
     lines = []
     for name, trained in ROBOT_ROWS.items():
@@ -191,12 +195,13 @@ def robot_table(out: Path, suite: str) -> str:
             continue
         clean, noisy, robot = (json.loads(f.read_text()) for f in (ev, faulty[0], rp))
         lines.append(f"| {trained} | {clean['success_rate']:.2%} | {noisy['success_rate']:.2%} | "
-                     f"{robot['clean']['mean_final_distance_cm']:.2f} | {robot['with_faults']['mean_final_distance_cm']:.2f} |")
+                     f"{robot['clean']['mean_final_distance_cm']:.2f} | {robot['with_faults']['mean_final_distance_cm']:.2f} | "
+                     f"{_fmt(robot.get('mean_reach_limit_cm'), '.2f')} |")
     if not lines:
         return ""
     head = ("| sigma-delta, variable mode, trained with | grid centred, clean camera | grid centred, camera faults | "
-            "robot protocol (cm), clean | robot protocol (cm), faults + sway |")
-    return "\n".join([head, "|" + "---|" * 5, *lines]) + "\n"
+            "robot protocol (cm), clean | robot protocol (cm), faults + sway | best reachable in 10 steps (cm) |")
+    return "\n".join([head, "|" + "---|" * 6, *lines]) + "\n"
 
 
 # ---------------------------------------------------------------------- the table
@@ -402,7 +407,9 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         text += ["On the robot (simulated): the far-view grid evaluated with the simulated camera faults "
                  "(`evaluate.py eval.augment=faults`), and the robot protocol of `python -m armnet_rl.deploy` "
                  "(8 starts near the panel's edges, at most 10 steps, mean final distance; paper: 3.4 cm on the "
-                 "real robot), with a clean camera and with camera faults plus arm sway and drift.", "", robot]
+                 "real robot), with a clean camera and with camera faults plus arm sway and drift. The starts are 8 cm "
+                 "in from the edges, and the target is further than 10 moves from some of them: the last column is "
+                 "the best mean final distance any policy could reach in 10 moves.", "", robot]
     text += netx_text(out, suite)
     by_view = views_table(stats)
     if by_view:
