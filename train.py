@@ -9,7 +9,8 @@ The configuration schema is ``armnet_rl/config.py``; the groups are under ``conf
 Bad configuration values exit with code 2 and one line on stderr.
 """
 from __future__ import annotations
-
+import sys
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -27,6 +28,9 @@ def main(cfg) -> None:
 
     hc = HydraConfig.get()
     job_dir = hc.runtime.output_dir if hc.mode == RunMode.MULTIRUN else None
+    if job_dir is not None:
+        (Path(job_dir) / "FAILED").unlink(missing_ok=True)  # from an earlier try of this sweep
+    summary = None
     with exit_on_user_error(job_dir=job_dir):
         summary = run(cfg, hc.runtime.output_dir)
     if summary:
@@ -39,5 +43,12 @@ def main(cfg) -> None:
 
 
 if __name__ == "__main__":
-    with exit_on_user_error(hydra_errors=True):
-        main()
+    try:
+        with exit_on_user_error(hydra_errors=True):
+            main()
+    except KeyboardInterrupt:
+        # During collection the run writes a checkpoint itself; this is Ctrl-C while it builds
+        # its parts or runs the final evaluation, where last.pt (if any) is already complete.
+        print("interrupted: checkpoints/last.pt is kept as it was; continue with "
+              "python train.py resume=true hydra.run.dir=<the run>", file=sys.stderr)
+        sys.exit(130)

@@ -8,6 +8,9 @@ defaults:
   - _self_
 
 hydra:
+  callbacks:
+    failed_jobs:
+      _target_: armnet_rl.cli.FailedJobs
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${model.kind}_${seq.mode}_${env.scenario}
   sweep:

@@ -11,22 +11,29 @@ from armnet_rl import experiments as X
 def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, monkeypatch):
     row = X.Row("tiny_ann", "paper_far_ann", "tiny far ANN", seeds=(0,), paper=(0.995, 1.6),
                 overrides=("train.frames=160", *SMALL, *photo))
-    monkeypatch.setitem(X.SUITES, "tiny", [row])
+    other = X.Row("tiny_ann_b", "paper_far_ann", "second tiny row", seeds=(1,), overrides=row.overrides)
+    same = X.Row("tiny_same", "paper_variable_ann", "reported from tiny_ann", seeds=(0,), same_as="tiny_ann")
+    monkeypatch.setitem(X.SUITES, "tiny", [row, other, same])
     readme = tmp_path / "README.md"
     readme.write_text("intro\n<!-- results:tiny:start -->\nold\n<!-- results:tiny:end -->\noutro\n")
     out, res = tmp_path / "runs", tmp_path / "results"
 
     def run_main():
-        return X.main(["tiny", "--out", str(out), "--results", str(res), "--readme", str(readme)])
+        return X.main(["tiny", "--out", str(out), "--results", str(res), "--readme", str(readme), "--jobs", "2"])
 
     assert run_main() == 0
     ev_path = out / "tiny" / "tiny_ann" / "s0" / "eval.json"
     ev = json.loads(ev_path.read_text())
     assert ev["model"] == "ann" and ev["frames"] == 160 and (ev_path.parent / "commit.txt").is_file()
+    assert json.loads((out / "tiny" / "tiny_ann_b" / "s1" / "eval.json").read_text())["seed"] == 1
     md = (res / "tiny.md").read_text()
     line = next(x for x in md.splitlines() if x.startswith("| tiny far ANN"))
     assert f"{ev['success_rate'] * 100:.2f}%" in line and f"{ev['mean_error_cm']:.2f}" in line and "99.5%, 1.6 cm" in line
     assert (res / "figures" / "tiny_tiny_ann_final_positions.png").is_file()
+    # A same_as row trains nothing and reports the other row's runs.
+    assert not (out / "tiny" / "tiny_same").exists()
+    same_line = next(x for x in md.splitlines() if x.startswith("| reported from tiny_ann"))
+    assert same_line.split("|")[5:7] == line.split("|")[5:7]
     assert (res / "figures" / "tiny_learning_curves.png").is_file()
     text = readme.read_text()
     assert "old" not in text and "| tiny far ANN" in text and text.startswith("intro") and text.endswith("outro\n")

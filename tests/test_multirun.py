@@ -26,8 +26,8 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, photo):
     sweep = tmp_path / "grid"
     r = _cli("train.py", "-m", "model=sigma_delta", "model.threshold=0.5,-1", "train.frames=160", *SMALL, *photo,
              f"hydra.sweep.dir={sweep}", timeout=600)
-    assert r.returncode != 0
-    assert "model.threshold=-1" in r.stderr
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "1 job(s) of the sweep failed" in r.stderr.strip().splitlines()[-1] and "model.threshold=-1" in r.stderr
     assert len(list(sweep.glob("*/eval.json"))) == 1
     r = _cli("-m", "armnet_rl.summary", str(sweep))
     md = (sweep / "summary.md").read_text()

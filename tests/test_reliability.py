@@ -141,6 +141,7 @@ def bad_files(tmp_path):
         ("ok.png", "ok.yaml", ["env.step_cm=-2"], "env.step_cm=-2"),
         ("ok.png", "ok.yaml", ["model.threshold=-0.5"], "model.threshold=-0.5"),
         ("ok.png", "ok.yaml", ["env.obs_size=0"], "env.obs_size=0"),
+        ("ok.png", "ok.yaml", ["device=abacus"], "device='abacus' is not valid"),
     ],
 )
 def test_train_cli_refuses_bad_scenes_and_values(bad_files, image, annotation, extra, match):

@@ -7,13 +7,28 @@ from __future__ import annotations
 
 import contextlib
 import sys
+from pathlib import Path
 
-USER_ERRORS = (ValueError, FileNotFoundError, RuntimeError)
+from hydra.experimental.callback import Callback
+
 EXIT_USAGE = 2
 
 
-class JobFailed(Exception):
-    """A multirun job stopped by a user error; Hydra records it and runs the other jobs."""
+class FailedJobs(Callback):
+    """Ends a multirun with exit code 2 and one line when some of its jobs wrote ``FAILED``.
+
+    A failed job returns normally (see :func:`exit_on_user_error`), so Hydra runs the others;
+    this callback runs in the launching process after the sweep, whatever the launcher, and
+    reads the ``FAILED`` files the jobs left in their directories.
+    """
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        failed = sorted(Path(config.hydra.sweep.dir).glob("*/FAILED"))
+        if failed:
+            first = failed[0].read_text().strip()
+            print(f"error: {len(failed)} job(s) of the sweep failed, the first in {failed[0].parent.name}: {first}",
+                  file=sys.stderr)
+            sys.exit(EXIT_USAGE)
 
 
 @contextlib.contextmanager
@@ -22,8 +37,9 @@ def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
 
     With ``hydra_errors``, Hydra's own failures (unknown group option, wrong type, unknown
     key), which Hydra reports itself and ends with exit code 1, end with code 2 as well.
-    With ``job_dir`` (a multirun job), the error is written to ``job_dir/FAILED`` and raised
-    as :class:`JobFailed` instead of exiting, so that the sweep goes on with the other jobs.
+    With ``job_dir`` (a multirun job), the error is written to ``job_dir/FAILED`` and the job
+    returns instead of exiting, so that the sweep goes on with the other jobs;
+    :class:`FailedJobs` ends the sweep with exit code 2.
     """
     from omegaconf.errors import OmegaConfBaseException
 
@@ -41,10 +57,8 @@ def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
         message = _one_line(exc)
         print(f"error: {message}", file=sys.stderr)
         if job_dir is not None:
-            from pathlib import Path
-
             (Path(job_dir) / "FAILED").write_text(message + "\n")
-            raise JobFailed(message) from None
+            return
         sys.exit(EXIT_USAGE)
 
 

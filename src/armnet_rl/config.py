@@ -181,6 +181,21 @@ def _get(cfg, dotted: str):
     return functools.reduce(getattr, dotted.split("."), cfg)
 
 
+def _device(name: str) -> None:
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"device={name!r} is not valid: expected cpu, cuda or cuda:N") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={name!r} is not available: this machine has no CUDA GPU (use device=cpu)")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ConfigError(f"device={name!r} is not available: this machine has {torch.cuda.device_count()} GPU(s)")
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigError(f"device={name!r} is not supported: expected cpu, cuda or cuda:N")
+
+
 def validate(cfg: DictConfig | Config) -> None:
     """Check values that the schema's types cannot; raises :class:`ConfigError` on the first bad one."""
     c = cfg
@@ -230,6 +245,7 @@ def validate(cfg: DictConfig | Config) -> None:
         v = getattr(c.exploration, name)
         if not 0 <= v <= 1:
             raise ConfigError(f"exploration.{name}={v!r} is not valid: expected a number in [0, 1]")
+    _device(c.device)
     if c.collector.frames_per_batch % c.env.num_envs:
         raise ConfigError(
             f"collector.frames_per_batch={c.collector.frames_per_batch} is not valid: expected a multiple of "

@@ -293,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
     import json
 
+    from omegaconf.errors import OmegaConfBaseException
+
     argv = sys.argv[1:] if argv is None else argv
     args = dict(a.split("=", 1) for a in argv if "=" in a)
     bad = [a for a in argv if "=" not in a] + [k for k in args if k not in ("run", "starts", "max_steps", "seed")]
@@ -304,12 +306,14 @@ def main(argv: list[str] | None = None) -> int:
         if n < 1:
             raise ValueError(f"starts={n} is not valid: expected an integer >= 1")
         controller = ArmController(args["run"], max_steps=max_steps)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+    except (ValueError, FileNotFoundError, RuntimeError, OmegaConfBaseException) as exc:
         print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     from .agent import make_scene
+    from .cli import exit_on_user_error
 
-    scene = make_scene(controller.cfg)
+    with exit_on_user_error():  # e.g. a run trained on a photo that has moved since
+        scene = make_scene(controller.cfg)
     starts = edge_starts(scene, n)
     out = {}
     for faults in (False, True):

@@ -9,7 +9,7 @@ machine, commit, seeds and wall time, copies the figures it cites into ``results
 and puts the table into README.md between the ``results`` markers. The replay-buffer dump of
 a finished run (about 1.9 GB) is deleted; its weights stay.
 
-    python -m armnet_rl.experiments paper                 # run what is missing, write the table
+    python -m armnet_rl.experiments paper --jobs 2        # run what is missing, 2 at a time; write the table
     python -m armnet_rl.experiments paper --table-only    # only rewrite the table from the runs
     python -m armnet_rl.experiments paper --only far_fixed_sd --seeds 0
     python -m armnet_rl.experiments paper --dry-run       # print the train.py commands
@@ -37,6 +37,9 @@ class Row:
 
     ``paper``: the paper's (centred fraction, mean error cm) for this setting, or None.
     ``overrides``: extra ``train.py`` overrides on top of the experiment config.
+    ``same_as``: the row whose runs this row reports instead of training its own (the ANN's
+    variable-mode row: an ANN decision sees only the newest frame in both modes, so the network,
+    its training and its evaluation are the same as the fixed-mode row's, frame for frame).
     """
 
     name: str
@@ -45,6 +48,7 @@ class Row:
     seeds: tuple[int, ...] = (0,)
     paper: tuple[float, float] | None = None
     overrides: tuple[str, ...] = ()
+    same_as: str | None = None
 
 
 SEEDS = (0, 1, 2)
@@ -53,7 +57,8 @@ SUITES: dict[str, list[Row]] = {
         Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
         Row("far_fixed_ann", "paper_far_ann", "far 40 cm, fixed 5 frames, ANN", SEEDS, (0.995, 1.6)),
         Row("far_variable_sd", "paper_variable", "far 40 cm, variable, sigma-delta", SEEDS, (0.992, 1.75)),
-        Row("far_variable_ann", "paper_variable_ann", "far 40 cm, variable, ANN", SEEDS, (0.992, 1.75)),
+        Row("far_variable_ann", "paper_variable_ann", "far 40 cm, variable, ANN (= the fixed ANN runs)", SEEDS,
+            (0.992, 1.75), same_as="far_fixed_ann"),
         Row("close_fixed_sd", "paper_close", "close 20 cm, fixed 5 frames, sigma-delta", (0,), (0.782, 4.45)),
         Row("close_fixed_ann", "paper_close_ann", "close 20 cm, fixed 5 frames, ANN", (0,), (0.782, 4.45)),
         # Beyond the paper's rows: one policy for all distances, and a second scene.
@@ -77,7 +82,7 @@ SUITES: dict[str, list[Row]] = {
 
 # ---------------------------------------------------------------------- running
 def run_dir(out: Path, suite: str, row: Row, seed: int) -> Path:
-    return out / suite / row.name / f"s{seed}"
+    return out / suite / (row.same_as or row.name) / f"s{seed}"
 
 
 def train_command(row: Row, seed: int, directory: Path) -> list[str]:
@@ -100,32 +105,54 @@ def _call(cmd: list[str], log) -> int:
         sys.exit(130)
 
 
-def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out: Path, dry_run: bool) -> int:
-    """Train every (row, seed) without an ``eval.json``; returns the number of failed runs."""
-    failed = 0
-    for row in rows:
-        for seed in seeds or row.seeds:
-            d = run_dir(out, suite, row, seed)
-            if (d / "eval.json").is_file():
-                continue
-            cmd = train_command(row, seed, d)
-            print(" ".join(cmd), flush=True)
-            if dry_run:
-                continue
-            d.mkdir(parents=True, exist_ok=True)
-            with open(d / "commit.txt", "a") as f:  # the code this run trained with (one line per start)
-                f.write(_commit() + "\n")
-            t0 = time.time()
-            with open(d / "stdout.log", "a") as log:
-                rc = _call(cmd, log)
-            print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
-            failed += rc != 0
-            if rc == 0 and (d / "eval.json").is_file():
-                # A finished run needs no replay buffer to resume: at 1.9 GB per run, a suite's
-                # dumps would fill the disk. The weights (last.pt, best.pt) stay.
-                for dump in (d / "checkpoints").glob("buffer-*"):
-                    shutil.rmtree(dump, ignore_errors=True)
+def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out: Path, dry_run: bool,
+                jobs: int = 1, threads: int | None = 1) -> int:
+    """Train every (row, seed) without an ``eval.json``, ``jobs`` at a time, each with ``threads``
+    torch threads (None: torch's default); returns the number of failed runs."""
+    todo = [(row, seed) for row in rows if not row.same_as for seed in (seeds or row.seeds)
+            if not (run_dir(out, suite, row, seed) / "eval.json").is_file()]
+    env = dict(os.environ)
+    if threads:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    failed, running = 0, []
+    try:
+        while todo or running:
+            while todo and len(running) < jobs:
+                row, seed = todo.pop(0)
+                d = run_dir(out, suite, row, seed)
+                cmd = train_command(row, seed, d)
+                print(" ".join(cmd), flush=True)
+                if dry_run:
+                    continue
+                d.mkdir(parents=True, exist_ok=True)
+                with open(d / "commit.txt", "a") as f:  # the code this run trained with (one line per start)
+                    f.write(_commit() + "\n")
+                log = open(d / "stdout.log", "a")
+                proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
+                running.append((proc, log, row, seed, d, time.time()))
+            for item in [r for r in running if r[0].poll() is not None]:
+                running.remove(item)
+                failed += _finished(*item)
+            if running:
+                time.sleep(1)
+    except KeyboardInterrupt:
+        for proc, *_ in running:  # each child got the SIGINT too and writes its checkpoint
+            proc.wait()
+        print("interrupted: run the same command again to go on where the runs stopped", file=sys.stderr)
+        sys.exit(130)
     return failed
+
+
+def _finished(proc, log, row: Row, seed: int, d: Path, t0: float) -> int:
+    log.close()
+    rc = proc.returncode
+    print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
+    if rc == 0 and (d / "eval.json").is_file():
+        # A finished run needs no replay buffer to resume: at 1.9 GB per run, a suite's
+        # dumps would fill the disk. The weights (last.pt, best.pt) stay.
+        for dump in (d / "checkpoints").glob("buffer-*"):
+            shutil.rmtree(dump, ignore_errors=True)
+    return int(rc != 0)
 
 
 #: Rows whose seed-0 run is also put through the robot protocol and a grid evaluation under
@@ -340,7 +367,7 @@ def learning_curves(stats: list[dict], path: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with_runs = [s for s in stats if s["results"]]
+    with_runs = [s for s in stats if s["results"] and not s["row"].same_as]
     if not with_runs:
         return None
     fig, axes = plt.subplots(1, len(with_runs), figsize=(3.2 * len(with_runs), 2.8), squeeze=False, sharey=True)
@@ -369,14 +396,14 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     md_table, stats = table(suite, rows, out, seeds)
     fig_lines = []
     for s in stats:
-        if s["results"]:
+        if s["results"] and not s["row"].same_as:
             src = Path(s["results"][0]["_dir"]) / "final_positions.png"
             if src.is_file():
                 dst = figures / f"{suite}_{s['row'].name}_final_positions.png"
                 shutil.copyfile(src, dst)
                 fig_lines.append(f"![{s['row'].label}](figures/{dst.name})")
     curves = learning_curves(stats, figures / f"{suite}_learning_curves.png")
-    total_train = sum(r.get("train_time_s", 0.0) for s in stats for r in s["results"])
+    total_train = sum(r.get("train_time_s", 0.0) for s in stats if not s["row"].same_as for r in s["results"])
     seeds_used = sorted({r["seed"] for s in stats for r in s["results"]})
     text = [
         f"# Results: {suite}",
@@ -396,9 +423,12 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         "a fixed-mode decision runs 5 frames from the zero state, a variable-mode decision one frame with the "
         "state carried. The ANN's MACs are per frame, and a decision is one frame.",
         "- Train time: wall-clock minutes of training (periodic validations and checkpoints included, the final "
-        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each (a seed marked resumed was "
+        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each (`--jobs 2 --threads 1`) (a seed marked resumed was "
         "cut off and resumed from its last checkpoint; its time is left out); 'to 99%': minutes until the periodic "
         "validation (256 random starts) first reached 99%, per seed.",
+        "- The ANN's variable-mode row reports the fixed-mode ANN runs: an ANN decision sees only the newest "
+        "frame in both modes, so the two rows are the same network, trained and evaluated on the same frames "
+        "(separate runs of both gave the same figures per seed).",
         "",
         md_table,
     ]
@@ -445,6 +475,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=lambda s: tuple(int(x) for x in s.split(",")), help="e.g. 0,1,2 (default: each row's)")
     p.add_argument("--out", type=Path, default=ROOT / "outputs" / "experiments", help="where the runs go")
     p.add_argument("--results", type=Path, default=ROOT / "results", help="where the table and figures go")
+    p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (the results: 2 on 2 cores)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per run (0: torch's default)")
     p.add_argument("--table-only", action="store_true", help="do not train; rewrite the table from the runs")
     p.add_argument("--dry-run", action="store_true", help="print the train.py commands and stop")
     p.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README whose results block to rewrite")
@@ -460,7 +492,12 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         rows = [r for r in rows if r.name in args.only]
     t0 = time.time()
-    failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run)
+    if args.jobs < 1 or args.threads < 0:
+        print(f"error: --jobs {args.jobs} / --threads {args.threads} is not valid: expected --jobs >= 1 and "
+              "--threads >= 0", file=sys.stderr)
+        return 2
+    failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run,
+                                                   args.jobs, args.threads or None)
     if not args.table_only:
         failed += run_robot(args.out, args.suite, args.dry_run)
         failed += run_netx_check(args.out, args.suite, args.dry_run)

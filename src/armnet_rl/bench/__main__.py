@@ -17,8 +17,11 @@ def main(argv: list[str] | None = None) -> int:
         got = argv[0] if argv else "nothing"
         print(f"error: bench command must be one of {', '.join(COMMANDS)}, got {got!r}", file=sys.stderr)
         return 2
+    from ..cli import exit_on_user_error
+
     module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
-    result = module.main(argv[1:])
+    with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
+        result = module.main(argv[1:])
     print(json.dumps(result, indent=2))
     return 0
 

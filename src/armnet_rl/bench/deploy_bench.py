@@ -25,8 +25,9 @@ def main(argv: list[str]) -> dict:
     parser.add_argument("--frame", type=int, nargs=2, default=(480, 640), metavar=("H", "W"))
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
-    if args.steps < 1 or min(args.frame) < 40:
-        parser.error(f"--steps must be >= 1 and --frame at least 40 x 40, got {args.steps} and {args.frame}")
+    if args.steps < 1 or min(args.frame) < 40 or args.threads < 1:
+        parser.error(f"--steps and --threads must be >= 1 and --frame at least 40 x 40, got {args.steps}, "
+                     f"{args.threads} and {args.frame}")
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
     h, w = args.frame

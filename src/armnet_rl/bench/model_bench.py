@@ -138,7 +138,10 @@ def main(argv: list[str]) -> dict:
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.train_repeats < 1 or args.episodes < 1 or args.steps < 5:
         parser.error("--repeats, --train-repeats, --episodes must be >= 1 and --steps >= 5")
-    thresholds = [float(t) for t in args.thresholds.split(",") if t.strip()]
+    try:
+        thresholds = [float(t) for t in args.thresholds.split(",") if t.strip()]
+    except ValueError:
+        parser.error(f"--thresholds {args.thresholds!r} is not valid: expected comma-separated numbers, e.g. 0.1,0.5")
     max_len = args.max_len or None
     C = args.in_channels
 
@@ -147,7 +150,16 @@ def main(argv: list[str]) -> dict:
     torch.manual_seed(0)
     reference = make_qnet("ann", "variable", in_channels=C)
     if args.weights:
-        reference.net.load_state_dict(torch.load(args.weights, map_location="cpu"), strict=False)
+        if not os.path.isfile(args.weights):
+            raise FileNotFoundError(f"--weights {args.weights!r}: no such file")
+        payload = torch.load(args.weights, map_location="cpu", weights_only=False)
+        # A run's checkpoint (checkpoints/last.pt) holds the state_dict under "model".
+        state = payload.get("model", payload) if isinstance(payload, dict) else payload
+        try:
+            reference.net.load_state_dict(state)
+        except (RuntimeError, TypeError, AttributeError) as exc:
+            raise ValueError(f"--weights {args.weights!r} is not an ArmNet state_dict for {C} input "
+                             f"channel(s): {str(exc).splitlines()[0]}") from None
     weights = reference.net.state_dict()
 
     def build(kind, seq, threshold=args.threshold):

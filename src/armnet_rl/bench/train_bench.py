@@ -79,6 +79,10 @@ def main(argv: list[str]) -> dict:
         parser.error(f"--frames must be >= 1, got {args.frames}")
     combos = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
     if args.only:
+        names = {f"{m}/{s}" for m, s in combos}
+        bad = [c for c in args.only if c not in names]
+        if bad:
+            parser.error(f"--only {bad[0]!r} is not valid: expected some of {', '.join(sorted(names))}")
         combos = [tuple(c.split("/")) for c in args.only]
     out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads, args.num_envs) for m, s in combos}
     import os
