@@ -451,17 +451,18 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     path = results_dir / f"{suite}.md"
     path.write_text("\n".join(text) + "\n")
     if readme is not None and readme.is_file():
-        _into_readme(readme, suite, md_table, fig_lines[:1])
+        extra = ["Camera faults and the robot protocol (simulated), sigma-delta ArmNet in variable mode:", "", robot] if robot else []
+        _into_readme(readme, suite, md_table, fig_lines[:1], extra)
     return path
 
 
-def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str]) -> None:
+def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str], extra: list[str] = ()) -> None:
     start, end = f"<!-- results:{suite}:start -->", f"<!-- results:{suite}:end -->"
     text = readme.read_text()
     if start not in text or end not in text:
         return
     figs = [f.replace("](figures/", "](results/figures/") for f in figures]
-    block = "\n".join([start, "", md_table, *figs, "", end])
+    block = "\n".join([start, "", md_table, *extra, *figs, "", end])
     before, rest = text.split(start, 1)
     _, after = rest.split(end, 1)
     readme.write_text(before + block + after)
