@@ -247,18 +247,25 @@ def edge_starts(scene: PanelScene, n: int = 8, margin_cm: float = 8.0) -> np.nda
     return np.round(np.array(pts))
 
 
-def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int) -> float:
+def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int,
+                   fine_step_cm: float | None = None) -> float:
     """The best final distance (cm) any policy can reach from ``start_px`` in ``max_steps`` moves.
 
-    The moves are the four axis steps of ``step_cm``, so the reachable points are the lattice
-    points ``start + step * (i, j)`` with ``|i| + |j| <= max_steps``. From the panel's far edges
-    the target is further than ``max_steps`` steps away, and no policy gets below this bound.
+    The moves are the four axis steps of ``step_cm`` (and, with the fine action set, of
+    ``fine_step_cm``, a whole fraction of it), so the reachable points are the lattice points
+    whose axis offsets need at most ``max_steps`` moves together. From the panel's far edges the
+    target is further than ``max_steps`` steps away, and no policy gets below this bound.
     """
-    k = np.arange(-max_steps, max_steps + 1)
-    i, j = np.meshgrid(k, k)
-    ok = np.abs(i) + np.abs(j) <= max_steps
+    m = 1 if fine_step_cm is None else int(round(step_cm / fine_step_cm))  # fine moves per step
+    u = np.arange(-m * max_steps, m * max_steps + 1)  # offsets along one axis, in fine moves
+    q = np.abs(u) // m
+    # Fewest moves for an offset: whole steps and the rest in fine moves, or one step past and back.
+    moves = np.minimum(q + np.abs(u) - q * m, q + 1 + (q + 1) * m - np.abs(u))
+    i, j = np.meshgrid(u, u)
+    ok = moves[:, None] + moves[None, :] <= max_steps
     d = (np.asarray(start_px, dtype=np.float64) - np.asarray(scene.target_px)) / scene.px_per_cm
-    return float(np.hypot(d[0] + step_cm * i[ok], d[1] + step_cm * j[ok]).min())
+    unit = step_cm / m
+    return float(np.hypot(d[0] + unit * i[ok], d[1] + unit * j[ok]).min())
 
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
@@ -284,7 +291,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
                 break
         finals.append(arm.distance_cm())
         paths.append(np.array(path))
-    limit = [reach_limit_cm(scene, s, scenario.step_cm, controller.max_steps) for s in starts]
+    limit = [reach_limit_cm(scene, s, scenario.step_cm, controller.max_steps, scenario.fine_step_cm) for s in starts]
     return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths,
             "mean_reach_limit_cm": float(np.mean(limit)), "reach_limit_cm": limit}
 
