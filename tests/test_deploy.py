@@ -91,6 +91,21 @@ def test_reach_limit_is_the_best_point_within_the_step_budget(small_scene):
     assert reach_limit_cm(small_scene, t + [8 * ppc, 40 * ppc], 4.0, 10) == pytest.approx(4 * 2 ** 0.5)
 
 
+def test_reach_limit_with_fine_moves_matches_a_search_over_move_sequences(small_scene):
+    t, ppc = np.asarray(small_scene.target_px, dtype=float), small_scene.px_per_cm
+    moves = [(4, 0), (-4, 0), (0, 4), (0, -4), (1, 0), (-1, 0), (0, 1), (0, -1)]  # in cm: steps of 4 and 1
+    reach, frontier = {(0, 0)}, {(0, 0)}
+    for _ in range(6):
+        frontier = {(x + dx, y + dy) for x, y in frontier for dx, dy in moves} - reach
+        reach |= frontier
+    for off in [(0.0, 0.0), (2.5, 0.0), (17.3, -5.2), (30.0, 30.0), (-9.5, 13.0)]:
+        best = min(np.hypot(off[0] + x, off[1] + y) for x, y in reach)
+        got = reach_limit_cm(small_scene, t + np.asarray(off) * ppc, 4.0, 6, fine_step_cm=1.0)
+        assert got == pytest.approx(best), off
+    # Fine moves can only help: never above the four-move bound.
+    assert reach_limit_cm(small_scene, t + [9.5 * ppc, 0], 4.0, 6, 1.0) < reach_limit_cm(small_scene, t + [9.5 * ppc, 0], 4.0, 6)
+
+
 def test_robot_protocol_and_cli(trained_run, small_scene):
     ctl = ArmController(trained_run, max_steps=10)
     starts = edge_starts(small_scene, 8)
