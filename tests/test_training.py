@@ -206,3 +206,71 @@ def test_varying_run_resumes_with_each_episodes_view(tmp_path, photo):
     assert np.array_equal(a["task"]["view"], b["task"]["view"])
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
+
+
+def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acting_q(tmp_path, photo):
+    """Random warm-up frames first, then the policy; episodes end (6-step limit) and others are in
+    flight at the handover. On every collected step the learner's Q (the window re-run) must equal
+    the Q the policy acted with."""
+    from armnet_rl import agent as A
+    from armnet_rl.training import build, collect
+
+    cfg = make_cfg("model=sigma_delta", "seq=variable", "seq.max_len=4", "env.max_steps=6", *SMALL, *photo)
+    p = build(cfg, tmp_path)
+    window = A.WindowQNet(p.qnet)
+    it, frames, warm_up, ended = iter(p.collector), 0, [], 0
+    try:
+        for _ in range(3):
+            data = collect(p, it, frames)
+            greedy = data["action"].argmax(-1) == data["action_value"].argmax(-1)
+            if frames < cfg.collector.init_random_frames:
+                warm_up.append(greedy.float().mean())
+            frames += data.numel()
+            ended += int(data["next", "done"].sum())
+            with torch.no_grad():
+                q_learn = window(data.select(*window.in_keys).clone())["action_value"]
+            torch.testing.assert_close(q_learn, data["action_value"], atol=1e-5, rtol=1e-4)
+    finally:
+        p.collector.shutdown()
+    assert ended >= 8 and len(warm_up) == 1
+    assert warm_up[0] < 0.5  # random actions in the warm-up (a quarter agree with greedy by chance)
+
+
+def test_robot_mode_needs_a_learner_window(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "train.py"), "model=sigma_delta", "seq=variable", "seq.max_len=null",
+                        f"hydra.run.dir={tmp_path}", "progress=false"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "seq.window" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_path, photo):
+    """State carried through the episode, moves compensated, synops penalised: it trains, logs the
+    training batches' synops and reports the learner's gap against the acting policy."""
+    cfg = make_cfg("seq=robot", "seq.window=4", "model.motion_compensation=true", "loss.synops_weight=0.5",
+                   "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
+    res = run_cfg(cfg, tmp_path)
+    gap = res["learner_gap"]
+    assert gap["window"] == 4 and gap["steps"] > gap["beyond_window_steps"] > 0
+    assert 0 <= gap["same_action"] <= 1 and gap["max_abs_dq"] >= gap["mean_abs_dq"] >= 0
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    col = rows[0].split(",").index("train_synops_per_frame")
+    logged = [float(r.split(",")[col]) for r in rows[1:] if r.split(",")[col]]
+    assert logged and all(0 < v < 1_612_120 for v in logged)
+    assert res["synops_exact_per_later_frame"] < res["synops_exact_per_first_frame"]
+
+
+def test_controller_with_motion_compensation_acts_as_the_policy_in_the_env(tmp_path, photo):
+    from armnet_rl import agent as A
+    from armnet_rl.deploy import ArmController
+    from armnet_rl.training import build
+
+    cfg = make_cfg("seq=robot", "model.motion_compensation=true", *SMALL, *photo)
+    p = build(cfg, tmp_path)
+    env = A.make_train_env(cfg, p.scene, num_envs=1, seed=3)
+    env.append_transform(p.qnet.make_tensordict_primer())
+    with torch.no_grad():
+        data = env.rollout(8, p.actor, break_when_any_done=True)[0]
+    ctl = ArmController.from_weights(cfg, p.qnet.net.state_dict(), max_steps=50)
+    for t in range(data.shape[0]):
+        d = ctl.step(data["observation"][t].permute(1, 2, 0).numpy())
+        assert np.allclose(d.q_values, data["action_value"][t].numpy(), atol=1e-5)
+        assert d.action == int(data["action"][t].argmax())

@@ -12,17 +12,26 @@ How the variable mode learns with its state
 In variable mode the sigma-delta policy acts on one frame per step and carries its state
 (31,692 floats, 127 kB per env) in the TensorDict. Storing that state with every transition
 would cost 254 kB per transition (state and next state): 25 GB for 100k transitions. We do
-not store it. The state is a deterministic function of the frames seen since the last reset,
-and the policy resets at every episode start and after ``max_len`` frames, so the env keeps
-the last ``max_len`` frames under ``"frames"`` and the learner re-runs the network from the
-zero state on the last ``(step_count mod max_len) + 1`` of them (:class:`WindowQNet`). That
-is exactly the state the policy had when it acted, threshold effects included; the same on
-``("next", "frames")`` gives the target's next state. So the targets use the right next
-state and need no slice sampling: each transition is a sample on its own, and the
-prioritized sampler works as in the fixed mode.
+not store it. The state is a deterministic function of the frames seen since the last reset
+(and, with motion compensation, of the moves between them), so the env keeps the last
+``window`` frames under ``"frames"`` (and the moves under ``"moves"``) and the learner re-runs
+the network from the zero state on the frames since the last reset (:class:`WindowQNet`).
+
+- ``seq.max_len=N`` (the paper's variable mode): the policy resets every N frames and the
+  window is N frames, so the learner's state is exactly the one the policy had when it acted,
+  threshold effects included; the same on ``("next", "frames")`` gives the target's next state.
+- ``seq.max_len=null`` (the robot's mode, ``seq=robot``): the policy never resets inside an
+  episode. The learner re-runs the last ``seq.window`` frames (a burn-in, as R2D2's): exact for
+  the first ``window`` steps of an episode, an approximation after, whose gap (Q and action
+  against the acting policy) ``eval.json`` reports as ``learner_gap``.
+
+Each transition is a sample on its own, so the prioritized sampler works as in the fixed mode.
+The policy runs from the first collected frame (its warm-up actions are random, eps = 1), so
+the state it acts with is the one the learner rebuilds from the episode's start.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -36,7 +45,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import Scenario, make_env, scenario_from
-from .qnet import STATE_KEY, make_qnet
+from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
 
 __all__ = [
@@ -91,6 +100,21 @@ def needs_window(cfg) -> bool:
     return cfg.seq.mode == "variable" and cfg.model.kind == "sigma_delta"
 
 
+def learner_window(cfg) -> int:
+    """Frames the learner re-runs per transition (variable sigma-delta mode): ``seq.window``, or
+    ``seq.max_len`` (the whole sequence since the last reset: exact)."""
+    return cfg.seq.window or cfg.seq.max_len
+
+
+def move_px(cfg) -> int:
+    """The camera's move in observation pixels (4: a step of a tenth of the view on 40 px).
+
+    Motion compensation needs a whole multiple of 4 px; a :class:`~armnet_rl.config.ConfigError`
+    says so at start-up otherwise (``config.validate``)."""
+    scenario = run_scenario(cfg)
+    return int(round(scenario.step_cm / scenario.view_cm * cfg.env.obs_size))
+
+
 def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None,
                    augment: str | None = None, view_cm: float | None = None):
     """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`.
@@ -100,7 +124,8 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
     return make_env(
         run_scenario(cfg, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
         frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,
-        seed=seed, window=cfg.seq.max_len if needs_window(cfg) else None, augment=augment or cfg.env.augment,
+        seed=seed, window=learner_window(cfg) if needs_window(cfg) else None, augment=augment or cfg.env.augment,
+        motion=bool(cfg.model.motion_compensation) and cfg.model.kind == "sigma_delta",
     )
 
 
@@ -108,39 +133,47 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
 class WindowQNet(TensorDictModuleBase):
     """Q of the variable-mode policy, re-computed from the frames it saw (see module doc).
 
-    Reads ``"frames"`` ``[*B, W, C, H, W]`` (newest last) and ``"step_count"`` ``[*B, 1]``
-    (steps since the episode start); runs the sigma-delta network from the zero state on the
-    last ``(step_count mod max_len) + 1`` frames; writes ``"action_value"`` ``[*B, n]``.
+    Reads ``"frames"`` ``[*B, W, C, H, W]`` (newest last), ``"step_count"`` ``[*B, 1]`` (steps
+    since the episode start) and, with motion compensation, ``"moves"`` ``[*B, W]``; runs the
+    sigma-delta network from the zero state on the last ``(step_count mod max_len) + 1`` frames
+    (``max_len=None``: the last ``min(step_count + 1, W)``); writes ``"action_value"`` ``[*B, n]``.
     """
 
     def __init__(self, qnet, frames_key="frames", step_key="step_count"):
         super().__init__()
         self.qnet = qnet
         self.max_len = qnet.max_len
-        self.in_keys = [frames_key, step_key]
+        self.in_keys = [frames_key, step_key] + ([MOVES_KEY] if qnet.motion_compensation else [])
         self.out_keys = ["action_value"]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         frames = td.get(self.in_keys[0])
         window = frames.shape[-4]
-        context = td.get(self.in_keys[1]).reshape(td.batch_size) % self.max_len + 1
+        steps = td.get(self.in_keys[1]).reshape(td.batch_size)
+        context = steps % self.max_len + 1 if self.max_len is not None else steps + 1
         start = (window - context).clamp(min=0)
         is_init = torch.arange(window, device=frames.device) == start.unsqueeze(-1)  # [*B, W]
-        q = self.qnet.q_sequence(frames, is_init)
+        moves = td.get(MOVES_KEY) if self.qnet.motion_compensation else None
+        q = self.qnet.q_sequence(frames, is_init, moves)
         td.set("action_value", q[..., -1, :])
         return td
 
 
+def make_run_qnet(cfg, seq: str, n_actions: int):
+    """The run's Q-module (``seq``: ``"fixed"`` or ``"variable"``): the one place that reads ``cfg.model``."""
+    m = cfg.model
+    return make_qnet(
+        m.kind, seq, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size, n_actions=n_actions,
+        threshold=m.threshold, input_threshold=m.input_threshold, learnable_threshold=m.learnable_threshold,
+        scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
+        dense_activation=m.dense_activation, quantize_weights=m.quantize_weights,
+        motion_compensation=m.motion_compensation, move_px=move_px(cfg) if m.motion_compensation else 4,
+    )
+
+
 def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
     """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
-    qnet = make_qnet(
-        cfg.model.kind, cfg.seq.mode, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size,
-        n_actions=action_spec.shape[-1],
-        threshold=cfg.model.threshold, input_threshold=cfg.model.input_threshold,
-        learnable_threshold=cfg.model.learnable_threshold,
-        scale_grad=cfg.model.scale_grad, tau_grad=cfg.model.tau_grad, max_len=cfg.seq.max_len,
-        dense_activation=cfg.model.dense_activation, quantize_weights=cfg.model.quantize_weights,
-    )
+    qnet = make_run_qnet(cfg, cfg.seq.mode, action_spec.shape[-1])
     if cfg.train.compile:
         qnet.net.compile()  # in place: the state_dict keeps its names
     actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
@@ -150,7 +183,8 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
 def make_value_network(cfg, qnet, action_spec) -> QValueActor:
     """What the loss trains: the acting actor's network, or its window re-run in variable mode."""
     if needs_window(cfg):
-        return QValueActor(WindowQNet(qnet), in_keys=["frames", "step_count"], spec=action_spec, action_space="one_hot")
+        window = WindowQNet(qnet)
+        return QValueActor(window, in_keys=list(window.in_keys), spec=action_spec, action_space="one_hot")
     return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
 
 
@@ -161,11 +195,17 @@ def make_exploration(cfg, actor, action_spec) -> tuple[TensorDictSequential, EGr
     return TensorDictSequential(actor, egreedy), egreedy
 
 
+def warms_up_with_policy(cfg) -> bool:
+    """A stateful policy runs during the warm-up too (random actions, eps = 1): the Collector's
+    own random frames would leave its state at zero while the episodes in flight go on."""
+    return needs_window(cfg)
+
+
 def make_collector(cfg, env, policy) -> Collector:
     return Collector(
         env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
-        init_random_frames=cfg.collector.init_random_frames, device=cfg.device, storing_device="cpu",
-        auto_register_policy_transforms=True,
+        init_random_frames=0 if warms_up_with_policy(cfg) else cfg.collector.init_random_frames,
+        device=cfg.device, storing_device="cpu", auto_register_policy_transforms=True,
     )
 
 
@@ -221,6 +261,7 @@ class Agent:
     target: HardUpdate
     optim: torch.optim.Optimizer
     buffer: TensorDictPrioritizedReplayBuffer
+    qnet: TensorDictModuleBase | None = None  # for the sparsity loss (loss.synops_weight)
     updates: int = 0
 
     def anneal_beta(self, frames: int) -> float:
@@ -252,10 +293,20 @@ class Agent:
         return int(sum(t.numel() * t.element_size() for t in one.values(True, True)))
 
     def update(self) -> dict[str, float]:
-        """One optimisation step on a prioritized sample; returns its loss and gradient norm."""
+        """One optimisation step on a prioritized sample; returns its loss, gradient norm and the
+        synops per frame of the learner's forward pass (``nan`` without ``qnet``).
+
+        With ``loss.synops_weight > 0`` the loss is ``DQN + synops_weight x penalty``, the penalty
+        being ``sum(|event| x fan-out)`` per frame over the ANN's MACs (:class:`~armnet_rl.sdnn.EventCost`):
+        Lava-DL's event-rate loss, weighted by what each event costs.
+        """
         batch = self.buffer.sample().to(self.cfg.device)
-        out = self.loss(batch)
+        with (self.qnet.measure_cost() if self.qnet is not None else contextlib.nullcontext()) as cost:
+            out = self.loss(batch)
         loss = out["loss"]
+        weight = self.cfg.loss.synops_weight
+        if cost is not None and weight > 0:
+            loss = loss + weight * cost.penalty()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss {loss.item()} at optimisation step {self.updates}")
         self.optim.zero_grad(set_to_none=True)
@@ -265,7 +316,8 @@ class Agent:
         self.target.step()
         self.buffer.update_tensordict_priority(batch)
         self.updates += 1
-        return {"loss": loss.item(), "grad_norm": float(grad_norm)}
+        return {"loss": loss.item(), "grad_norm": float(grad_norm),
+                "synops_per_frame": cost.synops_per_frame() if cost is not None else float("nan")}
 
 
 def updates_per_batch(cfg) -> int:

@@ -74,13 +74,22 @@ class ModelConfig:
     # Fake-quantise every weight (and bias) in the forward pass as the netx export stores it (8 bits),
     # straight-through gradient: the trained net is the deployed one (conf/model/sigma_delta_netx.yaml).
     quantize_weights: bool = False
+    # Ego-motion compensation (beyond the paper): shift each conv layer's delta reference by the
+    # camera's move before the next frame, so that only the revealed strip sends events
+    # (armnet_rl.models). Assumes the camera moves by the commanded whole number of pixels.
+    motion_compensation: bool = False
 
 
 @dataclass
 class SeqConfig:
     mode: str = "fixed"  # fixed | variable
     frames: int = 5  # fixed: frames per decision
-    max_len: int = 5  # variable: the state resets after this many frames
+    # variable: the state resets after this many frames; null: never inside an episode (the
+    # robot's mode, conf/seq/robot.yaml)
+    max_len: Optional[int] = 5
+    # variable sigma-delta: frames the learner re-runs per transition (a burn-in from the zero
+    # state); null: max_len, which is exact. Needed with max_len=null.
+    window: Optional[int] = None
 
 
 @dataclass
@@ -105,6 +114,9 @@ class LossConfig:
     double_dqn: bool = False
     loss_function: str = "smooth_l1"  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
+    # Sparsity: add synops_weight x sum(|event| x fan-out) / ANN MACs per frame to the loss
+    # (Lava-DL's event-rate loss, weighted by each event's cost); 0: off, the paper's loss.
+    synops_weight: float = 0.0
 
 
 @dataclass
@@ -132,6 +144,9 @@ class EvalConfig:
     batch: int = 1024  # starts evaluated together
     augment: str = "none"  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
+    # Variable sigma-delta runs: grid starts on which eval.json's learner_gap compares the
+    # learner's Q (re-run on the stored window) with the acting policy's, step by step.
+    gap_starts: int = 200
 
 
 @dataclass
@@ -210,9 +225,9 @@ def validate(cfg: DictConfig | Config) -> None:
     _choice(c.env.augment, "env.augment", ("none", "faults"))
     _choice(c.env.actions, "env.actions", ("paper", "fine"))
     _choice(c.eval.augment, "eval.augment", ("none", "faults"))
-    for name in ("env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",
+    for name in ("env.num_envs", "env.obs_size", "seq.frames", "collector.frames_per_batch",
                  "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
-                 "train.frames", "eval.periodic_starts", "eval.batch", "exploration.annealing_frames",
+                 "train.frames", "eval.periodic_starts", "eval.batch", "eval.gap_starts", "exploration.annealing_frames",
                  "train.checkpoint_every_frames"):
         _positive(_get(c, name), name)
     for name in ("optim.lr", "optim.max_grad_norm"):
@@ -220,6 +235,19 @@ def validate(cfg: DictConfig | Config) -> None:
     _positive(c.model.threshold, "model.threshold", allow_zero=True)
     _positive(c.model.input_threshold, "model.input_threshold", allow_zero=True)
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
+    _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
+    for name in ("seq.max_len", "seq.window"):
+        if _get(c, name) is not None:
+            _positive(_get(c, name), name)
+    if c.seq.mode == "variable" and c.model.kind == "sigma_delta" and c.seq.max_len is None and c.seq.window is None:
+        raise ConfigError("seq.max_len=null (state carried through the episode) needs seq.window, the frames the "
+                          "learner re-runs per transition: got None (seq=robot sets 8)")
+    if c.model.motion_compensation:
+        if c.model.kind != "sigma_delta":
+            raise ConfigError(f"model.motion_compensation=true needs model.kind=sigma_delta, got {c.model.kind!r}")
+        if c.env.actions != "paper":
+            raise ConfigError(f"model.motion_compensation=true needs env.actions=paper (whole-pixel moves after both "
+                              f"stride-2 convs), got {c.env.actions!r}")
     _positive(c.collector.init_random_frames, "collector.init_random_frames", allow_zero=True)
     _positive(c.eval.every_frames, "eval.every_frames", allow_zero=True)
     for name in ("step_cm", "success_radius_cm", "max_steps"):

@@ -90,7 +90,7 @@ class ArmController:
         return self
 
     def _setup(self, cfg, weights, max_steps, bgr, device) -> None:
-        from .qnet import make_qnet
+        from .agent import make_run_qnet, run_scenario
 
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
@@ -100,14 +100,8 @@ class ArmController:
         self.size = int(cfg.env.obs_size)
         self.grey = bool(cfg.env.grey)
         m = cfg.model
-        from .agent import run_scenario
-
         self.scenario = run_scenario(cfg)
-        self.qnet = make_qnet(m.kind, "variable", in_channels=1 if self.grey else 3, image_size=self.size,
-                              n_actions=self.scenario.n_actions,
-                              threshold=m.threshold, input_threshold=m.input_threshold, max_len=cfg.seq.max_len,
-                              learnable_threshold=m.learnable_threshold, scale_grad=m.scale_grad, tau_grad=m.tau_grad,
-                              dense_activation=m.dense_activation, quantize_weights=m.quantize_weights)
+        self.qnet = make_run_qnet(cfg, "variable", self.scenario.n_actions)
         if weights is not None:
             try:
                 self.qnet.net.load_state_dict(weights)
@@ -144,13 +138,17 @@ class ArmController:
         """Decide on one camera frame (any size); advances the state by this frame."""
         from tensordict import TensorDict
 
-        from .qnet import STATE_KEY
+        from .qnet import MOVE_KEY, STATE_KEY
 
         obs = torch.from_numpy(self.preprocess(frame)).to(self.device)[None]  # [1, C, H, W]
         td = TensorDict({"observation": obs, "is_init": torch.tensor([[self.state is None]], device=self.device)},
                         batch_size=[1])
         if self.state is not None:
             td.update(self.state)
+        if self.qnet.motion_compensation:
+            # It knows what it commanded: the move that led to this frame (-1 on the first).
+            move = -1 if self.state is None or self.last_action is None else self.last_action % 4
+            td.set(MOVE_KEY, torch.tensor([move], device=self.device))
         td = self.qnet(td)
         if ("next", STATE_KEY) in td.keys(True):
             # The module's recurrent convention: the next state comes back under "next".

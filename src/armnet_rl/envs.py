@@ -291,6 +291,8 @@ class PanelTask:
             "success": d < self.radius_px,
             "steps": self.steps.copy(),
             "view_cm": self.views_cm[self.view],
+            # The camera's move that led to this frame (0-3 by direction; -1 at a start).
+            "move": self.moves.copy(),
         }
 
     # ---------------------------------------------------------------- transitions
@@ -523,12 +525,14 @@ def make_env(
     seed: int | None = None,
     window: int | None = None,
     augment="none",
+    motion: bool = False,
     **scenario_overrides,
 ):
     """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
 
     Batch size ``[num_envs]``. Keys: ``"observation"`` uint8, ``"action"`` one-hot of 4 (8 with a fine step),
-    ``"distance_cm"``, ``"success"``, ``"position_px"`` (from ``info``), ``"step_count"``, ``"episode_reward"``.
+    ``"distance_cm"``, ``"success"``, ``"position_px"``, ``"move"`` (int64, the direction of the
+    move that led to this frame, -1 at a start; from ``info``), ``"step_count"``, ``"episode_reward"``.
 
     Args:
         seq: ``"fixed"``: the observation is the last ``frames`` camera frames
@@ -542,6 +546,9 @@ def make_env(
         window: variable mode only: also keep the last ``window`` frames under ``"frames"``
             ``[window, C, H, W]`` (same padding as the fixed mode), so that a learner can
             re-run the stateful policy from zero on what it saw (see ``armnet_rl.agent``).
+        motion: also stack the moves beside the frames, ``"moves"`` ``[frames]`` (fixed mode) or
+            ``[window]`` (variable mode with a window): the move before each frame, for a
+            motion-compensated network.
         Other args as :class:`PanelCenteringVectorEnv`.
     """
     import torch
@@ -558,8 +565,9 @@ def make_env(
                                   autoreset_mode=AutoresetMode.DISABLED, augment=augment, **scenario_overrides)
     base = GymWrapper(vec, device=device)
     base.set_info_dict_reader(default_info_dict_reader(
-        ["distance_cm", "success", "position_px", "view_cm"],
+        ["distance_cm", "success", "position_px", "view_cm", "move"],
         spec={"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
+              "move": Unbounded((num_envs,), dtype=torch.int64),
               "view_cm": Unbounded((num_envs,), dtype=torch.float64),
               "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
               "success": Unbounded((num_envs,), dtype=torch.bool)},
@@ -568,13 +576,25 @@ def make_env(
     if seq == "fixed":
         env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["observation"]))
         env.append_transform(CatFrames(N=frames, dim=-4, in_keys=["observation"], out_keys=["observation"], padding="same"))
+        if motion:
+            _stack_moves(env, frames)
     else:
         env.append_transform(InitTracker())
         if window is not None:
             env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["frames"]))
             env.append_transform(CatFrames(N=window, dim=-4, in_keys=["frames"], out_keys=["frames"], padding="same"))
+            if motion:
+                _stack_moves(env, window)
     env.append_transform(StepCounter())
     env.append_transform(RewardSum())
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def _stack_moves(env, n: int) -> None:
+    """``"moves"`` ``[n]``: the last ``n`` moves, aligned with the frame stack (padded as it is)."""
+    from torchrl.envs import CatFrames, UnsqueezeTransform
+
+    env.append_transform(UnsqueezeTransform(dim=-1, in_keys=["move"], out_keys=["moves"]))
+    env.append_transform(CatFrames(N=n, dim=-1, in_keys=["moves"], out_keys=["moves"], padding="same"))

@@ -18,7 +18,7 @@ import torch
 from .envs import grid_starts
 from .scene import PanelScene
 
-__all__ = ["evaluate", "lattice_limit_cm", "select_starts", "plot_final_positions"]
+__all__ = ["evaluate", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
 
 
 def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
@@ -122,6 +122,56 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     }
     result.update(_activity_fields(activity, qnet))
     return result
+
+
+@torch.no_grad()
+def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict:
+    """How well the learner's Q (re-run on each step's stored window, ``agent.WindowQNet``) matches
+    the Q the acting policy computed with its carried state, over greedy episodes from ``starts``.
+
+    Zero gap when the window holds every frame since the last reset (``seq.max_len`` set, no
+    ``seq.window`` shorter than it); with ``seq.max_len=null`` the steps past the window differ.
+    Returns ``steps``, ``same_action`` (fraction), ``mean_abs_dq`` / ``max_abs_dq`` (largest
+    |difference| over the actions, mean and max over steps), and the same three for the steps
+    past the window alone (``beyond_window_*``, with their count ``beyond_window_steps``).
+    """
+    from .agent import WindowQNet, make_train_env, run_scenario
+
+    window = WindowQNet(qnet)
+    scenario = run_scenario(cfg)
+    was_training = actor.training
+    actor.eval()
+    env = make_train_env(cfg, scene, num_envs=len(starts), start=np.asarray(starts, dtype=np.float64), seed=0)
+    env.append_transform(qnet.make_tensordict_primer())
+    td = env.reset()
+    finished = torch.zeros(len(starts), dtype=torch.bool)
+    dq, same, beyond = [], [], []
+    for _ in range(scenario.longest_episode):
+        td = _act_on_unfinished(actor, td, finished)
+        active = ~finished
+        live = td[active]
+        q_learn = window(live.select(*window.in_keys).clone())["action_value"]
+        q_act = live["action_value"]
+        dq.append((q_learn - q_act).abs().max(-1).values)
+        same.append(q_learn.argmax(-1) == q_act.argmax(-1))
+        beyond.append(live["step_count"].reshape(-1) >= live["frames"].shape[-4])
+        out, td = env.step_and_maybe_reset(td)
+        finished |= out["next", "done"].reshape(-1).cpu()
+        if finished.all():
+            break
+    env.close()
+    actor.train(was_training)
+    dq, same, beyond = torch.cat(dq), torch.cat(same), torch.cat(beyond)
+
+    def stats(mask, prefix=""):
+        n = int(mask.sum())
+        return {f"{prefix}steps": n,
+                f"{prefix}same_action": float(same[mask].float().mean()) if n else None,
+                f"{prefix}mean_abs_dq": float(dq[mask].mean()) if n else None,
+                f"{prefix}max_abs_dq": float(dq[mask].max()) if n else None}
+
+    return {"episodes": len(starts), "window": int(td["frames"].shape[-4]), **stats(torch.ones_like(beyond)),
+            **stats(beyond, "beyond_window_")}
 
 
 def evaluate_views(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict:

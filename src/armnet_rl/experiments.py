@@ -77,6 +77,13 @@ SUITES: dict[str, list[Row]] = {
         Row("far_variable_sd_netx", "paper_variable", "far 40 cm, variable, sigma-delta netx variant (ReLU, 8-bit weights)",
             overrides=("model=sigma_delta_netx",)),
     ],
+    # Issue #16: the state carried through the episode (seq=robot), ego-motion compensation and
+    # the synops loss; synops per decision over the whole grid, first frames included.
+    "sparsity": [
+        Row("robot_mc", "robot_far", "far, robot mode, motion-compensated", overrides=("model.motion_compensation=true",)),
+        Row("robot_mc_l1", "robot_far", "far, robot mode, motion-compensated, synops loss 0.5, learnt thresholds",
+            overrides=("model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true")),
+    ],
 }
 
 

@@ -102,6 +102,10 @@ def _check_netx(net: ArmNet) -> None:
         raise ValueError(f"netx export needs dense_activation='relu' (netx's sigma-delta neurons are ReLU only), got "
                          f"{net.dense_activation!r}: train model=sigma_delta_netx or model=sigma_delta_relu; a TanH net's weights compute "
                          "something else under ReLU")
+    if net.motion_compensation:
+        raise ValueError("netx export of a motion-compensated ArmNet (model.motion_compensation=true) is not possible: "
+                         "netx's neurons cannot shift their delta references and sums by the camera's move; the chip "
+                         "would need a per-move state shift (a 4/2/1 px roll of each conv layer's state) before each frame")
 
 
 def _threshold(delta) -> float:

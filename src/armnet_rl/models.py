@@ -14,6 +14,17 @@ an ANN's ``state_dict`` into such a network with ``strict=False``.
 ``quantize_weights=True`` (quantisation-aware training, as slayer's ``pre_hook_fx``) runs the
 forward pass with every weight and bias fake-quantised as the netx export stores them
 (:meth:`ArmNet.quantized_parameters`), with a straight-through gradient; it adds no parameters.
+
+``motion_compensation=True`` (ego-motion-compensated sigma-delta, beyond the paper): the camera's
+move between two frames is known (the controller commanded it) and shifts the picture by
+``move_px`` whole pixels, ``move_px / 2`` after conv1 and ``move_px / 4`` after conv2. Before each
+frame, every reconstruction that feeds a conv layer (the input's, conv1's and conv2's delta
+references) is shifted by the move in its own pixels, the newly revealed strip set to zero, and
+the sums of the receiving layers follow. The deltas are then taken against the shifted picture,
+so only the revealed strip and what truly changed send events. conv3's reference, which feeds the
+dense layer, is not shifted: a dense layer has no geometry to shift. With threshold 0 the network
+still computes exactly the ANN on every frame; it assumes a camera that moves by the commanded
+amount (when it does not, the deltas send the difference, at a cost in events).
 """
 from __future__ import annotations
 
@@ -23,8 +34,10 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
-from .sdnn import (WEIGHT_MANT, ActivityCounter, Conv, Dense, Flatten, Input, Output, State, bias_mantissa,
-                   fake_quantize, weight_factor, weight_mantissa)
+import torch.nn.functional as F
+
+from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
+                   bias_mantissa, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
 
 KINDS = ("ann", "sigma_delta")
 DENSE_ACTIVATIONS = ("tanh", "relu")
@@ -51,6 +64,10 @@ class ArmNet(nn.Module):
             hidden activation is positively homogeneous, which the netx export needs. The
             ``state_dict`` is the same either way, so weights load across, but a net trained
             with one activation computes something else with the other.
+        motion_compensation: shift the delta references by the camera's move before each frame
+            (sigma-delta only; see the module doc). ``forward`` then takes ``moves``.
+        move_px: the camera's move in input pixels (4: a tenth of a 40 px view); a multiple of 4,
+            so that it stays a whole number of pixels after both stride-2 convs.
         quantize_weights: quantisation-aware training: every forward pass (sigma-delta and plain)
             uses the weights and biases the netx export will store (8-bit weights per layer,
             :meth:`quantized_parameters`), with a straight-through gradient to the float
@@ -68,6 +85,9 @@ class ArmNet(nn.Module):
     - ``counter``: an ``ActivityCounter`` to record events and synaptic operations into. For the
       ANN, "events" are the nonzero inputs of each layer (what a zero-skipping ANN would compute)
       and every frame counts as a first frame.
+    - ``moves``: with ``motion_compensation``, int ``[B, T]``: the camera's move just before each
+      frame (0 up, 1 down, 2 left, 3 right; ``NO_MOVE`` = -1 for none); ``None``: no moves.
+    - ``cost``: an ``EventCost`` that sums the events' L1 cost (with gradient) for a sparsity loss.
     """
 
     def __init__(
@@ -84,6 +104,8 @@ class ArmNet(nn.Module):
         tau_grad: float = 1.0,
         dense_activation: str = "tanh",
         quantize_weights: bool = False,
+        motion_compensation: bool = False,
+        move_px: int = 4,
     ):
         super().__init__()
         if kind not in KINDS:
@@ -92,6 +114,10 @@ class ArmNet(nn.Module):
             raise ValueError(f"dense_activation must be one of {DENSE_ACTIVATIONS}, got {dense_activation!r}")
         if kind == "ann" and learnable_threshold:
             raise ValueError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
+        if kind == "ann" and motion_compensation:
+            raise ValueError("motion_compensation=True needs kind='sigma_delta', got kind='ann'")
+        if motion_compensation and (isinstance(move_px, bool) or not isinstance(move_px, int) or move_px < 4 or move_px % 4):
+            raise ValueError(f"motion_compensation needs a move of a whole multiple of 4 input px (two stride-2 convs), got move_px={move_px!r}")
         if in_channels < 1:
             raise ValueError(f"in_channels must be >= 1, got {in_channels!r}")
         if image_size < 15:  # the smallest frame that leaves the last conv a 1 x 1 output
@@ -103,6 +129,8 @@ class ArmNet(nn.Module):
         self.threshold = float(threshold)
         self.dense_activation = dense_activation
         self.quantize_weights = bool(quantize_weights)
+        self.motion_compensation = bool(motion_compensation)
+        self.move_px = int(move_px)
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
         th_in = self.threshold if input_threshold is None else float(input_threshold)
 
@@ -121,6 +149,20 @@ class ArmNet(nn.Module):
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
         self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
+        # Motion compensation: the references shifted before each frame, by how many of their px,
+        # and for each the layer that receives them (its revealed outputs are rebuilt).
+        self._mc_shifts = {"input": self.move_px, "conv1": self.move_px // 2, "conv2": self.move_px // 4}
+        self._receiver = {"input": "conv1", "conv1": "conv2", "conv2": "conv3"}
+        self._fill_fan_in: dict[str, Tensor] = {}
+        if self.motion_compensation:
+            shape = (in_channels, image_size, image_size)
+            for name in ("conv1", "conv2", "conv3"):
+                conv, out = self.layers[name], self.layers[name].out_shape(shape)
+                sender = {"conv1": "input", "conv2": "conv1", "conv3": "conv2"}[name]
+                out_shift = self._mc_shifts[sender] // conv.synapse.stride[0]
+                self._fill_fan_in[name] = revealed_fan_in(shape[1:], out[1:], conv.synapse.kernel_size[0],
+                                                          conv.synapse.stride[0], out_shift)
+                shape = out
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -222,14 +264,20 @@ class ArmNet(nn.Module):
         state: Mapping[str, Tensor] | None = None,
         reset: Tensor | None = None,
         *,
+        moves: Tensor | None = None,
         counter: ActivityCounter | None = None,
+        cost: EventCost | None = None,
     ) -> tuple[Tensor, State]:
         x = self._frames(frames)
+        if cost is not None:
+            cost.add_frames(x.shape[0] * x.shape[1])
         B, T = x.shape[:2]
         if reset is not None and (reset.dtype != torch.bool or tuple(reset.shape) != (B, T)):
             raise ValueError(f"reset must be a bool tensor of shape {(B, T)} ([B, T]), got {reset.dtype} {tuple(reset.shape)}")
+        if moves is not None and (moves.shape != (B, T) or moves.dtype.is_floating_point):
+            raise ValueError(f"moves must be an integer tensor of shape {(B, T)} ([B, T]), got {moves.dtype} {tuple(moves.shape)}")
         if self.kind == "ann":
-            return self._plain(x, counter), {}
+            return self._plain(x, counter, cost), {}
         if state is not None:
             missing = [k for k in self.state_names if k not in state]
             if missing:
@@ -245,18 +293,95 @@ class ArmNet(nn.Module):
             # one-step call (acting) needs no reset inside the layers.
             keep = ~reset[:, 0]
             state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
-        layer_reset = None if reset is None or T == 1 else reset
         params = self.quantized_parameters() if self.quantize_weights else {}
+        if self.motion_compensation:
+            if moves is None:
+                moves = torch.full((B, T), NO_MOVE, dtype=torch.int64, device=x.device)
+            return self._forward_compensated(x, state, reset, moves, counter, first if counter is not None else None,
+                                             params, cost)
+        layer_reset = None if reset is None or T == 1 else reset
         new_state: State = {}
         for name, layer in self.layers.items():
             if counter is not None:
                 layer.count(x, first, counter, name)
+            if cost is not None and hasattr(layer, "synapse"):
+                cost.add(x, layer._fan_out(tuple(x.shape[2:])).to(x.device))
             layer_state = None if state is None or not layer.state_names else {p: state[f"{name}_{p}"] for p in layer.state_names}
             x, out_state = layer(x, layer_state, layer_reset, **params.get(name, {}))
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
         return x, new_state
 
-    def _plain(self, x: Tensor, counter: ActivityCounter | None) -> Tensor:
+    # ----- motion compensation --------------------------------------------------------------
+    def _forward_compensated(self, x, state, reset, moves, counter, first, params, cost) -> tuple[Tensor, State]:
+        """Frame by frame (each frame's shift depends on the state the last one left)."""
+        B, T = x.shape[:2]
+        state = self.zero_state(B, x.device, x.dtype) if state is None else {k: v.detach() for k, v in state.items()}
+        qs = []
+        for t in range(T):
+            move = moves[:, t]
+            if reset is not None:
+                keep = ~reset[:, t]
+                state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
+                move = torch.where(reset[:, t], torch.full_like(move, NO_MOVE), move)
+            step_first = None if first is None else first[:, t : t + 1]
+            q, state = self._compensated_step(x[:, t], state, move, counter, step_first, params, cost)
+            qs.append(q)
+        return torch.stack(qs, dim=1), state
+
+    def _compensated_step(self, frame, state, move, counter, first, params, cost) -> tuple[Tensor, State]:
+        """One frame ``[B, C, H, W]`` after the move ``move [B]``.
+
+        Each sum is computed from the receiver's reconstruction, ``synapse(x_hat) + bias`` (it
+        equals the running sum of the weighted events, by linearity), so that shifting the
+        references is all a move needs. ``x_hat`` carries the events' straight-through gradient.
+        """
+        new: State = {}
+        moved = move >= 0
+        x, events, old = frame, None, None  # old: the sender's shifted reference, before this frame's events
+        for name, layer in self.layers.items():
+            if isinstance(layer, Flatten):
+                x, events = x.flatten(1), events.flatten(2)
+                continue
+            if not isinstance(layer, Input):
+                # A synapse block: count what it receives, then its sum from the reconstruction.
+                if counter is not None:
+                    layer.count(events, first, counter, name)
+                    if name in self._fill_fan_in:
+                        self._count_fill(name, old, move, moved, first, counter)
+                if cost is not None:
+                    cost.add(events, layer._fan_out(tuple(events.shape[2:])).to(events.device))
+                w, b = layer._params(params.get(name, {}).get("weight"), params.get(name, {}).get("bias"))
+                if isinstance(layer, Conv):
+                    z = F.conv2d(x, w, None, layer.synapse.stride)
+                    z_bias = b.view(-1, 1, 1)
+                else:
+                    z, z_bias = F.linear(x, w), b
+                new[f"{name}_sigma"] = z.detach()
+                if isinstance(layer, Output):
+                    return z + z_bias, new
+                x = layer.neuron.activation(z + z_bias)
+                delta = layer.neuron.delta
+            else:
+                delta = layer.delta
+            ref = state[f"{name}_ref"]
+            if name in self._mc_shifts:
+                ref = shift_frames(ref, move, self._mc_shifts[name])
+            old = ref
+            events, out = delta(x.unsqueeze(1), {"ref": ref})
+            new[f"{name}_ref"] = out["ref"]
+            # What the next layer has reconstructed, with the events' gradient (straight-through).
+            x = out["ref"] + (events[:, 0] - events[:, 0].detach())
+        raise AssertionError("ArmNet ends with its Output layer")
+
+    def _count_fill(self, name, old_ref, move, moved, first, counter) -> None:
+        """Synops to rebuild the revealed outputs' sums of ``name`` from the shifted reconstruction
+        ``old_ref`` (what it held before this frame's events, which are counted as events)."""
+        fan_in = self._fill_fan_in[name].to(old_ref.device)[move.clamp(min=0)]  # [B, H, W]
+        nonzero = (old_ref != 0).sum(1).float()  # [B, H, W]
+        fill = (nonzero * fan_in).flatten(1).sum(1) * moved * self.layers[name].synapse.out_channels
+        counter.add(f"{name}_fill", first, synops=fill.unsqueeze(1), synops_exact=fill.unsqueeze(1))
+
+    def _plain(self, x: Tensor, counter: ActivityCounter | None, cost: EventCost | None = None) -> Tensor:
         B, T = x.shape[:2]
         h = x.flatten(0, 1)
         if counter is not None:
@@ -267,5 +392,7 @@ class ArmNet(nn.Module):
         for name, layer in self.layers.items():
             if counter is not None:
                 layer.count(h.unflatten(0, (B, T)), first, counter, name)
+            if cost is not None and hasattr(layer, "synapse"):
+                cost.add(h, layer._fan_out(tuple(h.shape[1:])).to(h.device))
             h = layer.plain(h, **params.get(name, {}))
         return h.unflatten(0, (B, T))

@@ -13,6 +13,10 @@ mode:
 - ``("sigma_delta", "variable")``: ``SigmaDeltaQNet``, one frame per call; the state comes from
   the TensorDict and goes back to it (TorchRL's recurrent convention).
 
+With ``motion_compensation`` the modules also read the camera's moves (``armnet_rl.sdnn.NO_MOVE``
+= -1 for none): ``"moves"`` ``[*B, 5]`` beside a fixed-mode stack (the move before each frame) and
+``"move"`` ``[*B]`` beside a variable-mode frame (the move that led to it); the env writes both.
+
 Every module writes ``"action_value"`` ``[*B, 4]`` and works inside ``QValueActor`` /
 ``QValueModule`` and beside ``EGreedyModule``; ``frames`` are uint8 as the env gives them.
 
@@ -56,13 +60,15 @@ from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import recurrent_mode
 
 from .models import KINDS, ArmNet
-from .sdnn import ActivityCounter
+from .sdnn import NO_MOVE, ActivityCounter, EventCost
 
 SEQS = ("fixed", "variable")
+MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)
+MOVES_KEY = "moves"  # [*B, L] int64: the move before each frame of a stack or window
 STATE_KEY = "sd_state"
 STEP_KEY = (STATE_KEY, "step")
 
-__all__ = ["FrameQNet", "SigmaDeltaQNet", "STATE_KEY", "make_qnet", "sequence_resets"]
+__all__ = ["FrameQNet", "MOVE_KEY", "MOVES_KEY", "SigmaDeltaQNet", "STATE_KEY", "make_qnet", "sequence_resets"]
 
 
 def sequence_resets(is_init: Tensor, max_len: int | None) -> Tensor:
@@ -92,6 +98,7 @@ class _ArmQNet(TensorDictModuleBase):
         self.observation_key = observation_key
         self.action_value_key = action_value_key
         self.counter: ActivityCounter | None = None
+        self.cost: EventCost | None = None
         self.state_keys: list[tuple[str, str]] = []
 
     @property
@@ -106,6 +113,28 @@ class _ArmQNet(TensorDictModuleBase):
             yield self.counter
         finally:
             self.counter = previous
+
+    @contextlib.contextmanager
+    def measure_cost(self) -> Iterator[EventCost]:
+        """Sum the event cost (a sparsity loss, with gradient) of every call made inside the ``with``."""
+        previous, self.cost = self.cost, EventCost(self.net.macs_per_frame())
+        try:
+            yield self.cost
+        finally:
+            self.cost = previous
+
+    @property
+    def motion_compensation(self) -> bool:
+        return self.net.motion_compensation
+
+    def _moves(self, td: TensorDictBase, key: str, shape) -> Tensor | None:
+        """The moves ``key`` reshaped to ``shape``, or None when the network does not use them."""
+        if not self.motion_compensation:
+            return None
+        moves = td.get(key, None)
+        if moves is None:
+            raise ValueError(f"motion compensation needs the camera's moves under {key!r} (make_env(..., motion=True) writes them)")
+        return moves.reshape(shape).to(torch.int64)
 
     def _observation(self, td: TensorDictBase, frame_dims: int) -> Tensor:
         obs = td.get(self.observation_key)
@@ -131,7 +160,7 @@ class FrameQNet(_ArmQNet):
         super().__init__(net, seq, observation_key, action_value_key)
         if net.kind == "sigma_delta" and seq == "variable":
             raise ValueError("a sigma-delta network in seq='variable' carries state: use SigmaDeltaQNet, not FrameQNet")
-        self.in_keys = [observation_key]
+        self.in_keys = [observation_key] + ([MOVES_KEY] if net.motion_compensation else [])
         self.out_keys = [action_value_key]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -142,7 +171,8 @@ class FrameQNet(_ArmQNet):
         else:
             obs = self._observation(td, 3).unsqueeze(-4)
         frames = obs.reshape(-1, *obs.shape[-4:])
-        q, _ = self.net(frames, counter=self.counter)
+        moves = self._moves(td, MOVES_KEY, frames.shape[:2])
+        q, _ = self.net(frames, moves=moves, counter=self.counter, cost=self.cost)
         if self.counter is not None:
             self.counter.add_decisions(frames.shape[0])
         td.set(self.action_value_key, q[:, -1].reshape(*td.batch_size, -1))
@@ -182,7 +212,7 @@ class SigmaDeltaQNet(_ArmQNet):
         self.default_recurrent_mode = bool(default_recurrent_mode)
         self._state_shapes = net.state_shapes()
         self.state_keys = [(STATE_KEY, name) for name in net.state_names] + [STEP_KEY]
-        self.in_keys = [observation_key, *self.state_keys, "is_init"]
+        self.in_keys = [observation_key, *self.state_keys, "is_init"] + ([MOVE_KEY] if net.motion_compensation else [])
         self.out_keys = [action_value_key, *(("next", *key) for key in self.state_keys)]
 
     @property
@@ -220,7 +250,8 @@ class SigmaDeltaQNet(_ArmQNet):
             steps = stored[-1].reshape(n)
             if self.max_len is not None:
                 reset = reset | (steps >= self.max_len)
-        q, new_state = self.net(frames, state, reset.unsqueeze(1), counter=self.counter)
+        moves = self._moves(td, MOVE_KEY, (n, 1))
+        q, new_state = self.net(frames, state, reset.unsqueeze(1), moves=moves, counter=self.counter, cost=self.cost)
         if self.counter is not None:
             self.counter.add_decisions(n)
         td.set(self.action_value_key, q[:, 0].reshape(*batch, -1))
@@ -242,17 +273,24 @@ class SigmaDeltaQNet(_ArmQNet):
                 f"sequence mode needs a [B, T] tensordict (time last), got batch size {tuple(td.batch_size)}; "
                 "reshape replay samples to [num_slices, slice_len]"
             )
-        q = self.q_sequence(self._observation(td, 3), self._is_init(td))
+        obs = self._observation(td, 3)
+        moves = self._moves(td, MOVE_KEY, obs.shape[:-3])
+        q = self.q_sequence(obs, self._is_init(td), moves)
         td.set(self.action_value_key, q)
         return td
 
-    def q_sequence(self, observation: Tensor, is_init: Tensor) -> Tensor:
-        """Tensor-level sequence mode: ``[*B, T, C, H, W]`` and ``[*B, T(, 1)]`` -> ``[*B, T, n_actions]``."""
+    def q_sequence(self, observation: Tensor, is_init: Tensor, moves: Tensor | None = None) -> Tensor:
+        """Tensor-level sequence mode: ``[*B, T, C, H, W]``, ``[*B, T(, 1)]`` and, with motion
+        compensation, the moves ``[*B, T]`` -> ``[*B, T, n_actions]``."""
         batch_t = observation.shape[:-3]
         T = batch_t[-1]
         frames = observation.reshape(-1, T, *observation.shape[-3:])
         reset = sequence_resets(is_init.to(torch.bool).reshape(frames.shape[0], T), self.max_len)
-        q, _ = self.net(frames, None, reset, counter=self.counter)
+        if moves is not None:
+            moves = moves.reshape(frames.shape[0], T).to(torch.int64)
+        elif self.motion_compensation:
+            moves = torch.full((frames.shape[0], T), NO_MOVE, dtype=torch.int64, device=frames.device)
+        q, _ = self.net(frames, None, reset, moves=moves, counter=self.counter, cost=self.cost)
         if self.counter is not None:
             self.counter.add_decisions(frames.shape[0] * T)
         return q.reshape(*batch_t, -1)
@@ -274,6 +312,8 @@ def make_qnet(
     observation_key: str = "observation",
     dense_activation: str = "tanh",
     quantize_weights: bool = False,
+    motion_compensation: bool = False,
+    move_px: int = 4,
 ) -> FrameQNet | SigmaDeltaQNet:
     """Build ArmNet wrapped as a TensorDict Q-module writing ``"action_value"``.
 
@@ -283,8 +323,8 @@ def make_qnet(
             ANN uses the newest frame) or ``"variable"`` (observation ``[*B, C, H, W]``; the
             sigma-delta network carries its state in the TensorDict).
         in_channels, image_size, n_actions, threshold, input_threshold, learnable_threshold,
-            scale_grad, tau_grad, dense_activation, quantize_weights: see ``ArmNet`` (the threshold
-            arguments are ignored for the ANN; ``dense_activation`` and ``quantize_weights`` apply to both kinds).
+            scale_grad, tau_grad, dense_activation, quantize_weights, motion_compensation, move_px:
+            see ``ArmNet`` (the threshold and motion arguments are ignored for the ANN; ``dense_activation`` and ``quantize_weights`` apply to both kinds).
         max_len: variable sigma-delta mode only: reset the state after this many frames
             (``None``: only at ``is_init``).
 
@@ -296,7 +336,8 @@ def make_qnet(
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if seq not in SEQS:
         raise ValueError(f"seq must be one of {SEQS}, got {seq!r}")
-    sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
+    sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad,
+                   motion_compensation=motion_compensation, move_px=move_px)
     net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,
                  quantize_weights=quantize_weights,
                  **(sd_args if kind == "sigma_delta" else {}))

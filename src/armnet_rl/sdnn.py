@@ -53,6 +53,9 @@ State = dict[str, Tensor]
 __all__ = [
     "ActivityCounter",
     "Block",
+    "EventCost",
+    "NO_MOVE",
+    "shift_frames",
     "Conv",
     "Delta",
     "Dense",
@@ -306,6 +309,99 @@ class ActivityCounter:
             "per_frame": {g: self._table((g,), self._frames[g]) for g in ("first", "later")},
             "per_decision": self._table(("first", "later"), self.decisions),
         }
+
+
+class EventCost:
+    """The event cost of the forward passes that train the network: a loss term and a count.
+
+    For every synapse block, each call adds ``sum(|event| x fan-out)`` of the events it receives
+    (graded values, with their straight-through gradient: Lava-DL's event-rate loss, weighted by
+    what each event costs) and the exact synops ``sum((event != 0) x fan-out)`` (no gradient).
+    Only calls made with autograd on are counted, so a DQN loss's target pass (under
+    ``torch.no_grad``) adds nothing. ``penalty()`` is the L1 cost per frame as a fraction of the
+    ANN's MACs per frame, ``synops_per_frame()`` the exact count per frame.
+    """
+
+    def __init__(self, macs_per_frame: int) -> None:
+        self.macs_per_frame = float(macs_per_frame)
+        self.l1: Tensor | float = 0.0
+        self.synops: Tensor | float = 0.0
+        self.frames = 0
+
+    @property
+    def active(self) -> bool:
+        return torch.is_grad_enabled()
+
+    def add_frames(self, n: int) -> None:
+        if self.active:
+            self.frames += int(n)
+
+    def add(self, events: Tensor, fan_out: Tensor) -> None:
+        """``events [B, T, ...]`` received by a block whose inputs each reach ``fan_out`` outputs
+        (``[H, W]`` per position for a conv, a scalar for a dense layer)."""
+        if not self.active:
+            return
+        self.l1 = self.l1 + (events.abs() * fan_out).sum()
+        self.synops = self.synops + ((events.detach() != 0) * fan_out).sum()
+
+    def penalty(self) -> Tensor:
+        """``sum(|event| x fan-out)`` per frame over the ANN's MACs per frame (0 if nothing ran)."""
+        if not isinstance(self.l1, Tensor) or self.frames == 0:
+            return torch.zeros(())
+        return self.l1 / (self.frames * self.macs_per_frame)
+
+    def synops_per_frame(self) -> float:
+        return float(self.synops) / self.frames if self.frames else float("nan")
+
+
+# ------------------------------------------------------------------------------ ego-motion
+#: ``moves`` value of a frame that follows no move (the first frame, or a camera that stood still).
+NO_MOVE = -1
+
+
+def shift_frames(x: Tensor, moves: Tensor, shift: int) -> Tensor:
+    """Shift each sample of ``x [B, C, H, W]`` the way the picture moves when the camera moves.
+
+    ``moves [B]`` int: 0 up, 1 down, 2 left, 3 right (the camera's move, image axes, y down) or
+    ``NO_MOVE``; ``shift``: the move in ``x``'s pixels. A camera that moves right by ``s`` px sees
+    the picture move left: ``out[..., j] = x[..., j + s]``. The newly revealed strip is zero.
+    """
+    if shift == 0 or not bool((moves >= 0).any()):
+        return x
+    s = shift
+    out = x
+    H, W = x.shape[-2:]
+    for move, dim, step in ((0, -2, s), (1, -2, -s), (2, -1, s), (3, -1, -s)):
+        sel = moves == move
+        if not bool(sel.any()):
+            continue
+        moved = torch.roll(x, step, dims=dim)
+        size = H if dim == -2 else W
+        edge = torch.arange(size, device=x.device)
+        revealed = edge < step if step > 0 else edge >= size + step
+        moved = moved.masked_fill(revealed.view(-1, 1) if dim == -2 else revealed, 0.0)
+        out = torch.where(sel.view(-1, 1, 1, 1), moved, out)
+    return out
+
+
+def revealed_fan_in(in_shape: tuple[int, int], out_shape: tuple[int, int], kernel: int, stride: int, out_shift: int) -> Tensor:
+    """Per move (0-3), how many newly revealed outputs each input position feeds: ``[4, H, W]``.
+
+    After a move of ``out_shift`` output px, the outputs in the revealed strip of the output
+    (``out_shift`` rows or columns) have no past: their sums must be built from the whole
+    reconstruction under their receptive fields, which costs each nonzero input this many
+    synaptic operations per output channel.
+    """
+    (H, W), (Ho, Wo) = in_shape, out_shape
+    rows, cols = torch.arange(Ho).view(-1, 1), torch.arange(Wo).view(1, -1)
+    masks = torch.stack([
+        (rows < out_shift).expand(Ho, Wo),  # up: the picture moves down, the top rows are new
+        (rows >= Ho - out_shift).expand(Ho, Wo),
+        (cols < out_shift).expand(Ho, Wo),
+        (cols >= Wo - out_shift).expand(Ho, Wo),
+    ]).float().unsqueeze(1)
+    hits = F.conv_transpose2d(masks, torch.ones(1, 1, kernel, kernel), stride=stride)[:, 0]
+    return F.pad(hits, (0, W - hits.shape[-1], 0, H - hits.shape[-2]))
 
 
 # ------------------------------------------------------------------------------ 8-bit weights

@@ -30,7 +30,7 @@ from . import agent as A
 from .config import ConfigError, validate
 from .camera import Camera
 from .envs import grid_starts
-from .evaluation import evaluate, evaluate_views, plot_final_positions, select_starts
+from .evaluation import evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
 
 __all__ = ["run", "RunError"]
 
@@ -38,6 +38,7 @@ CHECKPOINT_VERSION = 1
 METRIC_FIELDS = [
     "frames", "updates", "time_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
     "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate", "lr",
+    "train_synops_per_frame", "synops_per_decision",
 ]
 
 
@@ -79,8 +80,22 @@ def build(cfg, run_dir: Path) -> Parts:
     loss, target = A.make_loss(cfg, value)
     optim = A.make_optimizer(cfg, loss)
     buffer = A.make_replay_buffer(cfg, run_dir)
-    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, A.Agent(cfg, loss, target, optim, buffer),
+    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, A.Agent(cfg, loss, target, optim, buffer, qnet),
                  A.buffer_exclude_keys(cfg, qnet))
+
+
+def collect(p: Parts, it, frames: int):
+    """The next collector batch. A stateful policy also acts during the warm-up (the first
+    ``collector.init_random_frames``), with eps forced to 1: its actions are random, its state
+    follows the episodes (see ``agent.warms_up_with_policy``)."""
+    if not (A.warms_up_with_policy(p.cfg) and frames < p.cfg.collector.init_random_frames):
+        return next(it)
+    annealed = p.egreedy.eps.clone()
+    p.egreedy.eps.fill_(1.0)
+    try:
+        return next(it)
+    finally:
+        p.egreedy.eps.copy_(annealed)
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -286,6 +301,9 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         if (run_dir / ".hydra").is_dir():
             OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
     validate(cfg)
+    if cfg.model.motion_compensation and A.move_px(cfg) % 4:
+        raise ConfigError(f"model.motion_compensation=true needs a move of a multiple of 4 px of the {cfg.env.obs_size} px "
+                          f"view: env.step_cm={A.run_scenario(cfg).step_cm} gives {A.move_px(cfg)} px")
     p = build(cfg, run_dir)
     for v in cfg.eval.views_cm:
         Camera(p.scene, v, out_size=cfg.env.obs_size)  # a view that does not fit fails now, not after training
@@ -306,7 +324,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     try:
         it = iter(p.collector)
         while frames < budget and stop.signal is None:
-            data = next(it)
+            data = collect(p, it, frames)
             n = data.numel()
             frames += n
             p.egreedy.step(n)
@@ -316,8 +334,9 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
             if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
                 row["beta"] = p.agent.anneal_beta(frames)
                 row["lr"] = p.agent.anneal_lr(frames)
-                losses = [p.agent.update()["loss"] for _ in range(n_updates)]
-                row["loss"] = float(np.mean(losses))
+                steps = [p.agent.update() for _ in range(n_updates)]
+                row["loss"] = float(np.mean([s["loss"] for s in steps]))
+                row["train_synops_per_frame"] = float(np.mean([s["synops_per_frame"] for s in steps]))
                 if not np.isfinite(row.get("mean_q", 0.0)):
                     raise FloatingPointError(f"non-finite Q-values at frame {frames}")
             row["updates"] = p.agent.updates
@@ -326,7 +345,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                 next_eval = _next_multiple(frames, cfg.eval.every_frames)
                 res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
                 row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
-                           event_rate=res["event_rate"])
+                           event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
                 keep_if_best(p, res, frames)
                 last = res
             metrics.log(row)
@@ -394,6 +413,8 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
+    if A.needs_window(cfg):
+        summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
     plot_final_positions(p.scene, res, run_dir / "final_positions.png",
