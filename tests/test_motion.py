@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 import torch
+from torchrl.modules import QValueActor
 
 from armnet_rl.envs import make_env
 from armnet_rl.models import ArmNet
@@ -170,3 +171,24 @@ def test_bad_moves_and_settings_are_value_errors():
     mc = ArmNet("sigma_delta", motion_compensation=True)
     with pytest.raises(ValueError, match=r"moves must be an integer tensor of shape \(2, 3\)"):
         mc(torch.rand(2, 3, 3, 40, 40), moves=torch.zeros(2, 2, dtype=torch.int64))
+
+
+@pytest.mark.parametrize("seq", ["fixed", "variable"])
+def test_the_env_moves_reach_the_q_module_aligned_with_the_frames(seq):
+    """Rolled out in the env with the moves it writes, the compensated network sends input events
+    only for the revealed strips: a move off by one frame would make nearly every pixel change."""
+    from armnet_rl.qnet import make_qnet
+
+    qnet = make_qnet("sigma_delta", seq, threshold=1e-4, input_threshold=1e-4, motion_compensation=True,
+                     max_len=None)
+    starts = np.array([[2000.0, 3000.0], [3500.5, 4000.0], [5000.0, 2500.25], [1200.0, 4500.0]])
+    env = make_env("far", seq, num_envs=4, motion=True, seed=0, start=starts)
+    if seq == "variable":
+        env.append_transform(qnet.make_tensordict_primer())
+    actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=env.action_spec, action_space="one_hot")
+    with torch.no_grad(), qnet.count_activity() as counter:
+        data = env.rollout(6, actor, break_when_any_done=False)  # episodes that end restart (no move)
+    later = counter.summary()["per_frame"]["later"]
+    assert counter.summary()["frames"]["later"] > 0
+    assert later["conv1"]["event_rate"] <= 0.1 + 1e-6
+    assert (data["move"] >= 0).any()

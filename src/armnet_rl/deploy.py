@@ -296,7 +296,6 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
-    import json
 
     from omegaconf.errors import OmegaConfBaseException
 
@@ -316,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .agent import make_scene
     from .cli import exit_on_user_error
+    from .training import write_json
 
     with exit_on_user_error():  # e.g. a run trained on a photo that has moved since
         scene = make_scene(controller.cfg)
@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
               for k, v in out.items()}
     report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4,
                   mean_reach_limit_cm=out["clean"]["mean_reach_limit_cm"], reach_limit_cm=out["clean"]["reach_limit_cm"])
-    (run / "robot_protocol.json").write_text(json.dumps(report, indent=2))
+    write_json(run / "robot_protocol.json", report)
     print(f"clean camera: {report['clean']['mean_final_distance_cm']:.2f} cm, with faults: "
           f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
           f"(best reachable in {max_steps} steps: {report['mean_reach_limit_cm']:.2f} cm; paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")

@@ -365,6 +365,65 @@ def views_table(stats: list[dict]) -> str:
     return "\n".join([head, "|" + "---|" * 8, *lines]) + "\n"
 
 
+def pareto_figure(stats: list[dict], path: Path) -> Path | None:
+    """Grid centred against synops per decision (first frames included), one point per run, with
+    the ANN's MACs and a tenth of them as lines: the accuracy-cost curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = [(s["row"], r) for s in stats for r in s["results"] if r.get("model") == "sigma_delta"]
+    if not points:
+        return None
+    macs = points[0][1]["ann_macs_per_decision"]
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for i, (row, r) in enumerate(points):
+        ax.scatter(r["synops_exact_per_decision"], 100 * r["success_rate"], color=f"C{i % 10}", label=f"{row.name} s{r['seed']}")
+    ax.axvline(macs, color="black", ls="--", lw=1, label=f"ANN MACs ({macs / 1e3:,.0f}k)")
+    ax.axvline(macs / 10, color="grey", ls=":", lw=1, label="a tenth of them")
+    ax.set_xscale("log")
+    ax.set_xlabel("synaptic operations per decision (exact, first frames included)")
+    ax.set_ylabel("grid centred (%)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def layers_table(stats: list[dict]) -> str:
+    """Exact synops per decision by receiving layer (``layers`` of eval.json; ``*_fill``: rebuilding
+    the revealed outputs' sums after a move), per sigma-delta run."""
+    runs = [(s["row"], r) for s in stats for r in s["results"] if r.get("layers")]
+    if not runs:
+        return ""
+    names = list(dict.fromkeys(n for _, r in runs for n in r["layers"]))
+    lines = ["| row | seed | " + " | ".join(names) + " | total |", "|" + "---|" * (len(names) + 3)]
+    for row, r in runs:
+        cells = [_k(r["layers"][n]["synops_exact"]) if n in r["layers"] else "" for n in names]
+        lines.append(f"| {row.name} | {r['seed']} | " + " | ".join(cells) + f" | {_k(r['synops_exact_per_decision'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def gap_table(stats: list[dict]) -> str:
+    """The learner's gap against the acting policy (``learner_gap`` of eval.json), per run."""
+    head = ("| row | seed | window | steps | same action | mean / max abs dQ | steps past the window | "
+            "same action there | mean / max abs dQ there |")
+    lines = [head, "|" + "---|" * 9]
+    for s in stats:
+        for r in s["results"]:
+            g = r.get("learner_gap")
+            if not g:
+                continue
+            there = (f"{g['beyond_window_same_action']:.1%} | {g['beyond_window_mean_abs_dq']:.3f} / "
+                     f"{g['beyond_window_max_abs_dq']:.3f}") if g["beyond_window_steps"] else "- | -"
+            lines.append(f"| {s['row'].name} | {r['seed']} | {g['window']} | {g['steps']} | {g['same_action']:.1%} | "
+                         f"{g['mean_abs_dq']:.3f} / {g['max_abs_dq']:.3f} | {g['beyond_window_steps']} | {there} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def learning_curves(stats: list[dict], path: Path) -> Path | None:
     """Validation success rate vs frames of every run, one panel per row."""
     import csv
@@ -410,6 +469,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
                 shutil.copyfile(src, dst)
                 fig_lines.append(f"![{s['row'].label}](figures/{dst.name})")
     curves = learning_curves(stats, figures / f"{suite}_learning_curves.png")
+    pareto = pareto_figure(stats, figures / f"{suite}_pareto.png") if suite == "sparsity" else None
     total_train = sum(r.get("train_time_s", 0.0) for s in stats if not s["row"].same_as for r in s["results"])
     seeds_used = sorted({r["seed"] for s in stats for r in s["results"]})
     text = [
@@ -452,6 +512,11 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     if by_view:
         text += ["One policy for all distances: the varying-distance rows on the grid at single view sides.", "",
                  by_view]
+    if pareto:
+        fig_lines.insert(0, f"![accuracy against cost](figures/{pareto.name})")
+        text += ["Synaptic operations per decision by the layer that receives them:", "", layers_table(stats),
+                 "The learner's gap (`learner_gap` in eval.json): its Q re-run on the stored window against the Q the "
+                 "policy acted with, over 200 greedy grid episodes:", "", gap_table(stats), ""]
     if curves:
         text += [f"![learning curves](figures/{curves.name})", ""]
     text += fig_lines
@@ -489,8 +554,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dry-run", action="store_true", help="print the train.py commands and stop")
     p.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README whose results block to rewrite")
     p.add_argument("--no-readme", action="store_true", help="leave the README as it is")
+    p.add_argument("--ship", nargs=2, metavar=("ROW", "DEST"),
+                   help="copy ROW's seed-0 policy (config, best.pt, eval.json; no buffer) to DEST, e.g. pretrained/NAME")
     args = p.parse_args(argv)
     rows = SUITES[args.suite]
+    if args.ship:
+        from .reevaluate import ship_policy
+
+        name, dest = args.ship
+        row = next((r for r in rows if r.name == name), None)
+        if row is None:
+            print(f"error: unknown row {name!r} of suite {args.suite!r}: expected one of {', '.join(r.name for r in rows)}",
+                  file=sys.stderr)
+            return 2
+        print(f"shipped {ship_policy(run_dir(args.out, args.suite, row, (args.seeds or row.seeds)[0]), Path(dest))}")
+        return 0
     if args.only:
         names = {r.name for r in rows}
         unknown = [n for n in args.only if n not in names]

@@ -42,11 +42,18 @@ def load_run(run: Path, dotlist: list[str] | None = None):
     """The run's config (with overrides) and its checkpoint."""
     if not run.is_dir():
         raise RunError(f"run={str(run)!r} is not a directory")
-    ckpt = run / "checkpoints" / "last.pt"
-    if not ckpt.is_file():
-        raise RunError(f"run={str(run)!r} is not a run directory: it has no checkpoints/last.pt")
-    payload = load_checkpoint(ckpt)
-    cfg = OmegaConf.merge(OmegaConf.structured(Config), payload["config"])
+    ckpt, best, saved = run / "checkpoints" / "last.pt", run / "checkpoints" / "best.pt", run / ".hydra" / "config.yaml"
+    if ckpt.is_file():
+        payload = load_checkpoint(ckpt)
+        config = payload["config"]
+    elif best.is_file() and saved.is_file():
+        # A shipped policy (ship_policy): the config and the selected weights, no training state.
+        config = OmegaConf.load(saved)
+        payload = {"frames": int(_load(best).get("frames", 0)), "model": None}
+    else:
+        raise RunError(f"run={str(run)!r} is not a run directory: it has no checkpoints/last.pt "
+                       "(nor a shipped policy's checkpoints/best.pt and .hydra/config.yaml)")
+    cfg = OmegaConf.merge(OmegaConf.structured(Config), config)
     if dotlist:
         try:
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
@@ -61,18 +68,49 @@ def trained_weights(run: Path, cfg, payload: dict, with_info: bool = False):
     selected one, else the last checkpoint's. With ``with_info``, also which ones:
     ``{"frames", "rule", ...}``."""
     best = run / "checkpoints" / "best.pt"
-    if cfg.eval.select_best and best.is_file():
-        try:
-            import torch
-
-            data = torch.load(best, map_location="cpu", weights_only=False)
-            weights = data["model"]
-        except Exception:
-            raise RunError(f"{str(best)!r} is not a readable checkpoint; delete it to use last.pt") from None
+    if best.is_file() and (cfg.eval.select_best or payload.get("model") is None):
+        data = _load(best)
+        weights = data["model"]
         info = {k: v for k, v in data.items() if k not in ("model", "model_kind")}
     else:
         weights, info = payload["model"], {"frames": int(payload["frames"]), "rule": "last"}
     return (weights, info) if with_info else weights
+
+
+def _load(best: Path) -> dict:
+    import torch
+
+    try:
+        data = torch.load(best, map_location="cpu", weights_only=False)
+        data["model"]
+    except Exception:
+        raise RunError(f"{str(best)!r} is not a readable checkpoint; delete it to use last.pt") from None
+    return data
+
+
+def ship_policy(run: Path, dest: Path) -> Path:
+    """Copy what a user needs to run a trained policy into ``dest``: ``.hydra/config.yaml``,
+    ``checkpoints/best.pt`` (the weights the run reports on; no replay buffer, no optimiser) and
+    ``eval.json``. ``evaluate.py``, ``python -m armnet_rl.deploy`` and ``ArmController`` load it."""
+    import shutil
+
+    import torch
+
+    cfg, payload = load_run(run)
+    weights, info = trained_weights(run, cfg, payload, with_info=True)
+    (dest / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (dest / ".hydra").mkdir(exist_ok=True)
+    cfg.resume = False
+    tmp = dest / ".hydra" / ".config.yaml.tmp"
+    OmegaConf.save(cfg, tmp)
+    tmp.replace(dest / ".hydra" / "config.yaml")
+    tmp = dest / "checkpoints" / ".best.pt.tmp"
+    torch.save({"model": weights, "model_kind": cfg.model.kind, **info}, tmp)
+    tmp.replace(dest / "checkpoints" / "best.pt")
+    if (run / "eval.json").is_file():
+        shutil.copyfile(run / "eval.json", dest / ".eval.json.tmp")
+        (dest / ".eval.json.tmp").replace(dest / "eval.json")
+    return dest
 
 
 def reevaluate(argv: list[str]) -> dict:
