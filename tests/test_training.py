@@ -274,3 +274,12 @@ def test_controller_with_motion_compensation_acts_as_the_policy_in_the_env(tmp_p
         d = ctl.step(data["observation"][t].permute(1, 2, 0).numpy())
         assert np.allclose(d.q_values, data["action_value"][t].numpy(), atol=1e-5)
         assert d.action == int(data["action"][t].argmax())
+
+
+def test_the_input_threshold_can_be_given_in_grey_levels():
+    from armnet_rl import agent as A
+
+    cfg = make_cfg("model.input_levels=4")
+    qnet = A.make_run_qnet(cfg, "fixed", 4)
+    assert qnet.net.layers["input"].delta.threshold == pytest.approx(4 / 255)
+    assert A.make_run_qnet(make_cfg(), "fixed", 4).net.layers["input"].delta.threshold == pytest.approx(0.5 / 255)

@@ -159,12 +159,19 @@ class WindowQNet(TensorDictModuleBase):
         return td
 
 
+def input_threshold(cfg) -> float:
+    """The input layer's threshold in pixel units (pixels in [0, 1]): ``model.input_levels / 255``
+    when the grey-level form is given, else ``model.input_threshold``."""
+    m = cfg.model
+    return m.input_threshold if m.input_levels is None else m.input_levels / 255.0
+
+
 def make_run_qnet(cfg, seq: str, n_actions: int):
     """The run's Q-module (``seq``: ``"fixed"`` or ``"variable"``): the one place that reads ``cfg.model``."""
     m = cfg.model
     return make_qnet(
         m.kind, seq, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size, n_actions=n_actions,
-        threshold=m.threshold, input_threshold=m.input_threshold, learnable_threshold=m.learnable_threshold,
+        threshold=m.threshold, input_threshold=input_threshold(cfg), learnable_threshold=m.learnable_threshold,
         scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
         dense_activation=m.dense_activation, quantize_weights=m.quantize_weights,
         motion_compensation=m.motion_compensation, move_px=move_px(cfg) if m.motion_compensation else 4,

@@ -66,6 +66,8 @@ class ModelConfig:
     # (0.5 / 255) sends every change of one level or more, so the input is not degraded.
     # 0.5 here would never send a pixel darker than mid-grey.
     input_threshold: float = 0.5 / 255
+    # The same in grey levels, for sweeps (e.g. model.input_levels=4); when set it replaces input_threshold.
+    input_levels: Optional[float] = None
     learnable_threshold: bool = False
     scale_grad: float = 1.5
     tau_grad: float = 1.0
@@ -234,6 +236,8 @@ def validate(cfg: DictConfig | Config) -> None:
         _positive(_get(c, name), name)
     _positive(c.model.threshold, "model.threshold", allow_zero=True)
     _positive(c.model.input_threshold, "model.input_threshold", allow_zero=True)
+    if c.model.input_levels is not None:
+        _positive(c.model.input_levels, "model.input_levels", allow_zero=True)
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
     for name in ("seq.max_len", "seq.window"):

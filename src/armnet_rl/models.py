@@ -305,7 +305,7 @@ class ArmNet(nn.Module):
             if counter is not None:
                 layer.count(x, first, counter, name)
             if cost is not None and hasattr(layer, "synapse"):
-                cost.add(x, layer._fan_out(tuple(x.shape[2:])).to(x.device))
+                cost.add(x, layer.fan_out(x.shape[2:], x.device))
             layer_state = None if state is None or not layer.state_names else {p: state[f"{name}_{p}"] for p in layer.state_names}
             x, out_state = layer(x, layer_state, layer_reset, **params.get(name, {}))
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
@@ -349,7 +349,7 @@ class ArmNet(nn.Module):
                     if name in self._fill_fan_in:
                         self._count_fill(name, old, move, moved, first, counter)
                 if cost is not None:
-                    cost.add(events, layer._fan_out(tuple(events.shape[2:])).to(events.device))
+                    cost.add(events, layer.fan_out(events.shape[2:], events.device))
                 w, b = layer._params(params.get(name, {}).get("weight"), params.get(name, {}).get("bias"))
                 if isinstance(layer, Conv):
                     z = F.conv2d(x, w, None, layer.synapse.stride)
@@ -393,6 +393,6 @@ class ArmNet(nn.Module):
             if counter is not None:
                 layer.count(h.unflatten(0, (B, T)), first, counter, name)
             if cost is not None and hasattr(layer, "synapse"):
-                cost.add(h, layer._fan_out(tuple(h.shape[1:])).to(h.device))
+                cost.add(h, layer.fan_out(h.shape[1:], h.device))
             h = layer.plain(h, **params.get(name, {}))
         return h.unflatten(0, (B, T))

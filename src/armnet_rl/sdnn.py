@@ -511,13 +511,22 @@ class _Synapse(Block):
     def _mean_fan_out(self) -> float:
         raise NotImplementedError
 
+    def fan_out(self, in_shape: tuple[int, ...], device=None) -> Tensor:
+        """``_fan_out(in_shape)`` on ``device``, computed once per shape and device (counting and
+        the event cost ask for it on every call)."""
+        cache = self.__dict__.setdefault("_fan_out_cache", {})
+        key = (tuple(in_shape), str(device))
+        if key not in cache:
+            cache[key] = self._fan_out(tuple(in_shape)).to(device)
+        return cache[key]
+
     def _macs(self, in_shape: tuple[int, ...]) -> int:
         return int(self._fan_out(in_shape).sum()) * (in_shape[0] if len(in_shape) == 3 else 1)
 
     def count(self, x: Tensor, first: Tensor, counter: ActivityCounter, name: str) -> None:
         active = x.detach() != 0
         in_shape = tuple(x.shape[2:])
-        fan_out = self._fan_out(in_shape).to(x.device)
+        fan_out = self.fan_out(in_shape, x.device)
         events = active.flatten(2).sum(-1)
         if active.ndim == 5:  # conv: the fan-out depends on the position, not the channel
             exact = (active.sum(2) * fan_out).flatten(2).sum(-1)

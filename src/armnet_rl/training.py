@@ -427,7 +427,7 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
     out = {k: v for k, v in res.items() if k != "per_start"}
     out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
                threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
-               input_threshold=float(cfg.model.input_threshold) if cfg.model.kind == "sigma_delta" else None,
+               input_threshold=float(A.input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
                scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}", augment=cfg.env.augment,
                eval_augment=cfg.eval.augment)
     return out
