@@ -32,9 +32,8 @@ import math
 from collections.abc import Mapping
 
 import torch
-from torch import Tensor, nn
-
 import torch.nn.functional as F
+from torch import Tensor, nn
 
 from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
                    bias_mantissa, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
@@ -149,16 +148,15 @@ class ArmNet(nn.Module):
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
         self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
-        # Motion compensation: the references shifted before each frame, by how many of their px,
-        # and for each the layer that receives them (its revealed outputs are rebuilt).
+        # Motion compensation: the references shifted before each frame, by how many of their px;
+        # and for each conv layer fed by one, how many revealed outputs each input feeds (the cost
+        # of rebuilding their sums, counted by _count_fill).
         self._mc_shifts = {"input": self.move_px, "conv1": self.move_px // 2, "conv2": self.move_px // 4}
-        self._receiver = {"input": "conv1", "conv1": "conv2", "conv2": "conv3"}
         self._fill_fan_in: dict[str, Tensor] = {}
         if self.motion_compensation:
             shape = (in_channels, image_size, image_size)
-            for name in ("conv1", "conv2", "conv3"):
+            for sender, name in (("input", "conv1"), ("conv1", "conv2"), ("conv2", "conv3")):
                 conv, out = self.layers[name], self.layers[name].out_shape(shape)
-                sender = {"conv1": "input", "conv2": "conv1", "conv3": "conv2"}[name]
                 out_shift = self._mc_shifts[sender] // conv.synapse.stride[0]
                 self._fill_fan_in[name] = revealed_fan_in(shape[1:], out[1:], conv.synapse.kernel_size[0],
                                                           conv.synapse.stride[0], out_shift)
