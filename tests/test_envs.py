@@ -223,3 +223,21 @@ def test_fine_action_set_moves_a_quarter_step_paid_per_cm(small_scene):
         env.unwrapped.task.step(np.array([8]))
     with pytest.raises(ValueError, match="fine_step_cm"):
         scenario_from("far", fine_step_cm=4.0)  # not finer than the step
+
+
+def test_a_seeded_reset_on_the_grid_is_reproducible(small_scene):
+    from gymnasium.utils.env_checker import check_env
+
+    env = PanelCenteringEnv("far", scene=small_scene, start="grid")
+    first = env.reset(seed=3)[1]["position_px"]
+    env.reset()  # walks on to the next grid start
+    assert np.array_equal(env.reset(seed=3)[1]["position_px"], first)
+    check_env(PanelCenteringEnv("far", scene=small_scene, start="grid"), skip_render_check=True)
+
+
+def test_a_panel_inside_the_success_radius_is_refused_at_once():
+    from armnet_rl.scene import PanelScene
+
+    tiny = PanelScene(np.zeros((20, 20, 3), np.uint8), px_per_cm=100.0, target_px=(10.0, 10.0), pad_px=2000)
+    with pytest.raises(ValueError, match="every point of the 20 x 20 px panel lies within the success radius"):
+        PanelCenteringEnv("far", scene=tiny)

@@ -242,6 +242,16 @@ class PanelTask:
         self.views_cm = np.asarray(views, dtype=np.float64)
         self.view = np.zeros(num_envs, dtype=np.int64)  # each env's view index
         self.target = np.asarray(scene.target_px, dtype=np.float64)
+        if start == "random":
+            # Random starts are drawn outside the success radius: some pixel of the panel must be.
+            w, h = scene.size_px
+            corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64)
+            farthest = np.hypot(*(corners - self.target).T).max()
+            if farthest < self.view_radius_px.max():
+                raise ValueError(
+                    f"every point of the {w} x {h} px panel lies within the success radius "
+                    f"({scenario.success_radius_cm:g} cm = {self.view_radius_px.max():.0f} px) of the target: "
+                    "no start can be drawn; use a larger scene or a smaller env.success_radius_cm")
         self.grid_starts = grid_starts(scene, scenario)
         self.grid_cursor = 0
         self.positions = np.zeros((num_envs, 2))
@@ -418,6 +428,8 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        if seed is not None:
+            self.task.grid_cursor = 0  # a seeded reset is reproducible: the grid walk starts again
         options = options or {}
         if "start_px" in options:
             start = np.asarray(options["start_px"], dtype=np.float64).reshape(1, 2)
@@ -480,6 +492,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
             self._np_random, self._np_random_seed = gym.utils.seeding.np_random(
                 seed if isinstance(seed, int) else int(seed[0])
             )
+            self.task.grid_cursor = 0  # a seeded reset is reproducible: the grid walk starts again
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         mask = np.ones(self.num_envs, bool) if mask is None else np.asarray(mask, dtype=bool)
