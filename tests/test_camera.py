@@ -27,7 +27,8 @@ def test_fast_observation_matches_reference(full_scene, view_cm, grey):
     for i, c in enumerate(centers):
         ref = cam.reference(c).astype(int)
         worst = max(worst, np.abs(ref - batch[i]).max(), np.abs(ref - cam.observe(c[None])[0]).max())
-    assert worst <= 2, f"max abs error {worst}/255"
+    # The README promises the two to agree to the bit on the built-in panel (and within one grey level in general).
+    assert worst == 0, f"max abs error {worst}/255"
 
 
 def test_views_differ_across_the_panel(small_scene):
@@ -43,3 +44,18 @@ def test_view_larger_than_padded_scene_is_refused(small_scene):
         Camera(small_scene, 0.0)
     with pytest.raises(ValueError, match="out_size"):
         Camera(small_scene, 20.0, out_size=0)
+
+
+@pytest.mark.parametrize("view_cm", [40.0, 27.0])
+def test_fast_observation_is_within_one_grey_level_on_a_photo(view_cm):
+    """Beyond the built-in panel: the shipped photo scene (8 px/cm), at a view that is a whole
+    number of px per output px (40 cm) and at one that is not (27 cm)."""
+    from armnet_rl.scene import PanelScene
+
+    scene = PanelScene.from_file("pkg://matplotlib/mpl-data/sample_data/grace_hopper.jpg",
+                                 "pkg://armnet_rl/scenes/grace_hopper.yaml")
+    cam = Camera(scene, view_cm, out_size=40)
+    centers = _edge_and_random_positions(scene, n=40)
+    batch = cam.observe(centers)
+    worst = max(np.abs(cam.reference(c).astype(int) - batch[i]).max() for i, c in enumerate(centers))
+    assert worst <= 1, f"max abs error {worst}/255"
