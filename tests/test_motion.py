@@ -93,7 +93,8 @@ def test_without_moves_it_equals_the_plain_sigma_delta_network_with_resets():
     q_plain, s_plain = plain(frames, reset=reset)
     q_mc, s_mc = mc(frames, reset=reset)
     torch.testing.assert_close(q_mc, q_plain, atol=1e-5, rtol=1e-4)
-    for key in s_plain:
+    assert set(s_mc) == {k for k in s_plain if k.endswith("_ref")}  # its sums follow from the references
+    for key in s_mc:
         torch.testing.assert_close(s_mc[key], s_plain[key], atol=1e-5, rtol=1e-4)
 
 

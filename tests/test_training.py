@@ -208,16 +208,21 @@ def test_varying_run_resumes_with_each_episodes_view(tmp_path, photo):
         assert torch.equal(a["model"][k], b["model"][k]), k
 
 
-def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acting_q(tmp_path, photo):
+@pytest.mark.parametrize("learner", [
+    ["seq=variable", "seq.max_len=4"],  # the window re-run, reset every 4 frames
+    ["seq=robot", "seq.learner=stored", "model.motion_compensation=true"],  # the stored state, never reset
+])
+def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acting_q(tmp_path, photo, learner):
     """Random warm-up frames first, then the policy; episodes end (6-step limit) and others are in
-    flight at the handover. On every collected step the learner's Q (the window re-run) must equal
-    the Q the policy acted with."""
+    flight at the handover. On every collected step the learner's Q (the window re-run, or one
+    step from the stored state) must equal the Q the policy acted with, and the target pass's next
+    Q the policy's Q at the next step."""
     from armnet_rl import agent as A
     from armnet_rl.training import build, collect
 
-    cfg = make_cfg("model=sigma_delta", "seq=variable", "seq.max_len=4", "env.max_steps=6", *SMALL, *photo)
+    cfg = make_cfg("model=sigma_delta", *learner, "env.max_steps=6", *SMALL, *photo)
     p = build(cfg, tmp_path)
-    window = A.WindowQNet(p.qnet)
+    window = A.make_learner_qnet(cfg, p.qnet)
     it, frames, warm_up, ended = iter(p.collector), 0, [], 0
     try:
         for _ in range(3):
@@ -227,9 +232,14 @@ def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acti
                 warm_up.append(greedy.float().mean())
             frames += data.numel()
             ended += int(data["next", "done"].sum())
+            # What the learner samples: the stored transitions, as the buffer keeps them.
+            stored = data.exclude(*p.exclude)
             with torch.no_grad():
-                q_learn = window(data.select(*window.in_keys).clone())["action_value"]
+                q_learn = window(stored.select(*window.in_keys, strict=False).clone())["action_value"]
+                q_next = window(stored["next"].select(*window.in_keys, strict=False).clone())["action_value"]
             torch.testing.assert_close(q_learn, data["action_value"], atol=1e-5, rtol=1e-4)
+            going = ~data["next", "done"].squeeze(-1)[:, :-1]
+            torch.testing.assert_close(q_next[:, :-1][going], data["action_value"][:, 1:][going], atol=1e-5, rtol=1e-4)
     finally:
         p.collector.shutdown()
     assert ended >= 8 and len(warm_up) == 1

@@ -24,6 +24,12 @@ the network from the zero state on the frames since the last reset (:class:`Wind
   episode. The learner re-runs the last ``seq.window`` frames (a burn-in, as R2D2's): exact for
   the first ``window`` steps of an episode, an approximation after, whose gap (Q and action
   against the acting policy) ``eval.json`` reports as ``learner_gap``.
+- ``seq.learner=stored``: the buffer keeps the policy's state and next state with each
+  transition (:class:`StoredStateQNet`), so the learner runs one frame from the very state the
+  policy acted with: exact with the same weights, whatever the episode's length, and the
+  cheapest per sample. The price is memory: 146 kB per transition with motion compensation
+  (whose state is the five delta references), 254 kB without. With weights that changed since
+  the step was collected, the stored state is the one the older policy built (R2D2's stale state).
 
 Each transition is a sample on its own, so the prioritized sampler works as in the fixed mode.
 The policy runs from the first collected frame (its warm-up actions are random, eps = 1), so
@@ -41,7 +47,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
-from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import Scenario, make_env, scenario_from
@@ -50,6 +56,7 @@ from .scene import PanelScene, builtin_panel
 
 __all__ = [
     "Agent",
+    "StoredStateQNet",
     "WindowQNet",
     "make_scene",
     "make_train_env",
@@ -95,9 +102,19 @@ def run_scenario(cfg, view_cm: float | None = None) -> Scenario:
     return scenario if view_cm is None else scenario.at_view(view_cm)
 
 
-def needs_window(cfg) -> bool:
-    """Variable-mode sigma-delta training re-runs the policy on stored windows of frames."""
+def is_stateful(cfg) -> bool:
+    """The variable-mode sigma-delta policy carries its state from step to step."""
     return cfg.seq.mode == "variable" and cfg.model.kind == "sigma_delta"
+
+
+def needs_window(cfg) -> bool:
+    """The learner re-runs the stateful policy on stored windows of frames (``seq.learner=window``)."""
+    return is_stateful(cfg) and cfg.seq.learner == "window"
+
+
+def stores_state(cfg) -> bool:
+    """The replay buffer keeps the stateful policy's state and next state (``seq.learner=stored``)."""
+    return is_stateful(cfg) and cfg.seq.learner == "stored"
 
 
 def learner_window(cfg) -> int:
@@ -178,6 +195,36 @@ def make_run_qnet(cfg, seq: str, n_actions: int):
     )
 
 
+class StoredStateQNet(TensorDictModuleBase):
+    """Q of the variable-mode policy from the state it stored with the transition (see module doc).
+
+    Reads what the acting module reads (``observation``, the ``sd_state`` keys, ``is_init`` and,
+    with motion compensation, ``move``), runs one step from that state and writes only
+    ``"action_value"`` ``[*B, n]``: the stored next state stays as it is, for the target's pass.
+    """
+
+    def __init__(self, qnet):
+        super().__init__()
+        self.qnet = qnet
+        self.in_keys = list(qnet.in_keys)
+        self.out_keys = ["action_value"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        with set_recurrent_mode(False):  # one step from the stored state (losses turn sequence mode on)
+            out = self.qnet(td.select(*self.in_keys, strict=False))
+        td.set("action_value", out.get("action_value"))
+        return td
+
+
+def make_learner_qnet(cfg, qnet) -> TensorDictModuleBase | None:
+    """What the learner runs instead of the acting module, for a stateful policy (None otherwise)."""
+    if needs_window(cfg):
+        return WindowQNet(qnet)
+    if stores_state(cfg):
+        return StoredStateQNet(qnet)
+    return None
+
+
 def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
     """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
     qnet = make_run_qnet(cfg, cfg.seq.mode, action_spec.shape[-1])
@@ -189,9 +236,9 @@ def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
 
 def make_value_network(cfg, qnet, action_spec) -> QValueActor:
     """What the loss trains: the acting actor's network, or its window re-run in variable mode."""
-    if needs_window(cfg):
-        window = WindowQNet(qnet)
-        return QValueActor(window, in_keys=list(window.in_keys), spec=action_spec, action_space="one_hot")
+    learner = make_learner_qnet(cfg, qnet)
+    if learner is not None:
+        return QValueActor(learner, in_keys=list(learner.in_keys), spec=action_spec, action_space="one_hot")
     return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
 
 
@@ -205,7 +252,7 @@ def make_exploration(cfg, actor, action_spec) -> tuple[TensorDictSequential, EGr
 def warms_up_with_policy(cfg) -> bool:
     """A stateful policy runs during the warm-up too (random actions, eps = 1): the Collector's
     own random frames would leave its state at zero while the episodes in flight go on."""
-    return needs_window(cfg)
+    return is_stateful(cfg)
 
 
 def make_collector(cfg, env, policy) -> Collector:
@@ -221,7 +268,7 @@ def buffer_exclude_keys(cfg, qnet) -> list:
     """Keys that do not go into the replay buffer: the policy's state, and single frames that
     the stored window already holds."""
     keys = []
-    if getattr(qnet, "state_keys", None):
+    if getattr(qnet, "state_keys", None) and not stores_state(cfg):
         keys += [STATE_KEY, ("next", STATE_KEY)]
     if needs_window(cfg):
         keys += ["observation", ("next", "observation")]

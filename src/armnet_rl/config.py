@@ -89,8 +89,12 @@ class SeqConfig:
     # variable: the state resets after this many frames; null: never inside an episode (the
     # robot's mode, conf/seq/robot.yaml)
     max_len: Optional[int] = 5
-    # variable sigma-delta: frames the learner re-runs per transition (a burn-in from the zero
-    # state); null: max_len, which is exact. Needed with max_len=null.
+    # variable sigma-delta: how the learner gets the state the policy acted with.
+    # window: re-run the last `window` frames from the zero state (exact when they reach back to
+    # the last reset); stored: the policy's state is stored with each transition (exact, 1 frame
+    # per sample; 146 kB per transition with motion compensation, 254 kB without).
+    learner: str = "window"
+    # learner=window: frames re-run per transition; null: max_len. Needed with max_len=null.
     window: Optional[int] = None
 
 
@@ -220,6 +224,7 @@ def validate(cfg: DictConfig | Config) -> None:
     _choice(c.model.kind, "model.kind", ("sigma_delta", "ann"))
     _choice(c.model.dense_activation, "model.dense_activation", ("tanh", "relu"))
     _choice(c.seq.mode, "seq.mode", ("fixed", "variable"))
+    _choice(c.seq.learner, "seq.learner", ("window", "stored"))
     _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
     _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
     _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
@@ -243,9 +248,10 @@ def validate(cfg: DictConfig | Config) -> None:
     for name in ("seq.max_len", "seq.window"):
         if _get(c, name) is not None:
             _positive(_get(c, name), name)
-    if c.seq.mode == "variable" and c.model.kind == "sigma_delta" and c.seq.max_len is None and c.seq.window is None:
+    if (c.seq.mode == "variable" and c.model.kind == "sigma_delta" and c.seq.learner == "window"
+            and c.seq.max_len is None and c.seq.window is None):
         raise ConfigError("seq.max_len=null (state carried through the episode) needs seq.window, the frames the "
-                          "learner re-runs per transition: got None (seq=robot sets 8)")
+                          "learner re-runs per transition: got None (seq=robot sets 8), or seq.learner=stored")
     if c.model.motion_compensation:
         if c.model.kind != "sigma_delta":
             raise ConfigError(f"model.motion_compensation=true needs model.kind=sigma_delta, got {c.model.kind!r}")

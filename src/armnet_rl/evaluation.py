@@ -126,19 +126,22 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
 
 @torch.no_grad()
 def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict:
-    """How well the learner's Q (re-run on each step's stored window, ``agent.WindowQNet``) matches
-    the Q the acting policy computed with its carried state, over greedy episodes from ``starts``.
+    """How well the learner's Q (``agent.make_learner_qnet``: re-run on each step's stored window,
+    or from the stored state) matches the Q the acting policy computed with its carried state,
+    over greedy episodes from ``starts``.
 
-    Zero gap when the window holds every frame since the last reset (``seq.max_len`` set, no
-    ``seq.window`` shorter than it); with ``seq.max_len=null`` the steps past the window differ.
+    Zero gap (to float rounding) when the window holds every frame since the last reset
+    (``seq.max_len`` set, no shorter ``seq.window``) or the state is stored; with
+    ``seq.max_len=null`` and a window, the steps past the window differ.
     Returns ``steps``, ``same_action`` (fraction), ``mean_abs_dq`` / ``max_abs_dq`` (largest
     |difference| over the actions, mean and max over steps), and the same three for the steps
     past the window alone (``beyond_window_*``, with their count ``beyond_window_steps``).
     """
-    from .agent import WindowQNet, make_train_env, run_scenario
+    from .agent import learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
 
-    window = WindowQNet(qnet)
+    learner = make_learner_qnet(cfg, qnet)
     scenario = run_scenario(cfg)
+    window = learner_window(cfg) if needs_window(cfg) else None  # None: the stored state, no window
     was_training = actor.training
     actor.eval()
     env = make_train_env(cfg, scene, num_envs=len(starts), start=np.asarray(starts, dtype=np.float64), seed=0)
@@ -150,11 +153,11 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
         td = _act_on_unfinished(actor, td, finished)
         active = ~finished
         live = td[active]
-        q_learn = window(live.select(*window.in_keys).clone())["action_value"]
+        q_learn = learner(live.select(*learner.in_keys).clone())["action_value"]
         q_act = live["action_value"]
         dq.append((q_learn - q_act).abs().max(-1).values)
         same.append(q_learn.argmax(-1) == q_act.argmax(-1))
-        beyond.append(live["step_count"].reshape(-1) >= live["frames"].shape[-4])
+        beyond.append(live["step_count"].reshape(-1) >= window if window else torch.zeros(len(live), dtype=torch.bool))
         out, td = env.step_and_maybe_reset(td)
         finished |= out["next", "done"].reshape(-1).cpu()
         if finished.all():
@@ -170,7 +173,7 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
                 f"{prefix}mean_abs_dq": float(dq[mask].mean()) if n else None,
                 f"{prefix}max_abs_dq": float(dq[mask].max()) if n else None}
 
-    return {"episodes": len(starts), "window": int(td["frames"].shape[-4]), **stats(torch.ones_like(beyond)),
+    return {"episodes": len(starts), "learner": cfg.seq.learner, "window": window, **stats(torch.ones_like(beyond)),
             **stats(beyond, "beyond_window_")}
 
 

@@ -83,6 +83,13 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_mc", "robot_far", "far, robot mode, motion-compensated", overrides=("model.motion_compensation=true",)),
         Row("robot_mc_l1", "robot_far", "far, robot mode, motion-compensated, synops loss 0.5, learnt thresholds",
             overrides=("model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true")),
+        # The exact learner: the policy's state stored with each transition (seq.learner=stored).
+        Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
+            overrides=("seq.learner=stored", "model.motion_compensation=true")),
+        Row("robot_mc_stored_l1", "robot_far",
+            "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
+            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
+                       "model.learnable_threshold=true")),
     ],
 }
 
@@ -419,7 +426,7 @@ def gap_table(stats: list[dict]) -> str:
                 continue
             there = (f"{g['beyond_window_same_action']:.1%} | {g['beyond_window_mean_abs_dq']:.3f} / "
                      f"{g['beyond_window_max_abs_dq']:.3f}") if g["beyond_window_steps"] else "- | -"
-            lines.append(f"| {s['row'].name} | {r['seed']} | {g['window']} | {g['steps']} | {g['same_action']:.1%} | "
+            lines.append(f"| {s['row'].name} | {r['seed']} | {g['window'] or 'stored state'} | {g['steps']} | {g['same_action']:.1%} | "
                          f"{g['mean_abs_dq']:.3f} / {g['max_abs_dq']:.3f} | {g['beyond_window_steps']} | {there} |")
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 

@@ -148,6 +148,10 @@ class ArmNet(nn.Module):
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
         self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
+        if motion_compensation:
+            # The compensated path computes every sum from the sender's reference (linearity), so
+            # its state is the references alone: 18,244 floats for RGB 40 x 40, not 31,692.
+            self._state_names = tuple(n for n in self._state_names if n.endswith("_ref"))
         # Motion compensation: the references shifted before each frame, by how many of their px;
         # and for each conv layer fed by one, how many revealed outputs each input feeds (the cost
         # of rebuilding their sums, counted by _count_fill).
@@ -215,7 +219,8 @@ class ArmNet(nn.Module):
         """Names of the state tensors, ``"<layer>_<part>"``: e.g. ``conv1_sigma``, ``conv1_ref``.
 
         ``ref`` is a delta encoder's reconstruction (what the next layer has received in sum),
-        ``sigma`` a layer's running sum of its weighted inputs. Empty for the ANN.
+        ``sigma`` a layer's running sum of its weighted inputs. Empty for the ANN; the references
+        alone with motion compensation (each sum is recomputed from them).
         """
         return self._state_names
 
@@ -331,7 +336,8 @@ class ArmNet(nn.Module):
 
         Each sum is computed from the receiver's reconstruction, ``synapse(x_hat) + bias`` (it
         equals the running sum of the weighted events, by linearity), so that shifting the
-        references is all a move needs. ``x_hat`` carries the events' straight-through gradient.
+        references is all a move needs and the state is the references alone. ``x_hat`` carries
+        the events' straight-through gradient.
         """
         new: State = {}
         moved = move >= 0
@@ -354,7 +360,6 @@ class ArmNet(nn.Module):
                     z_bias = b.view(-1, 1, 1)
                 else:
                     z, z_bias = F.linear(x, w), b
-                new[f"{name}_sigma"] = z.detach()
                 if isinstance(layer, Output):
                     return z + z_bias, new
                 x = layer.neuron.activation(z + z_bias)

@@ -413,7 +413,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
-    if A.needs_window(cfg):
+    if A.is_stateful(cfg):
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
