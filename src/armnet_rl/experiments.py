@@ -81,8 +81,6 @@ SUITES: dict[str, list[Row]] = {
     # the synops loss; synops per decision over the whole grid, first frames included.
     "sparsity": [
         Row("robot_mc", "robot_far", "far, robot mode, motion-compensated", overrides=("model.motion_compensation=true",)),
-        Row("robot_mc_l1", "robot_far", "far, robot mode, motion-compensated, synops loss 0.5, learnt thresholds",
-            overrides=("model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true")),
         # The exact learner: the policy's state stored with each transition (seq.learner=stored).
         Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
             overrides=("seq.learner=stored", "model.motion_compensation=true")),
