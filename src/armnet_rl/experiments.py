@@ -88,6 +88,12 @@ SUITES: dict[str, list[Row]] = {
             "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
             overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
                        "model.learnable_threshold=true")),
+        Row("robot_mc_stored_l2", "robot_far",
+            "far, robot mode (stored state), motion-compensated, synops loss 2, learnt thresholds",
+            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=2.0",
+                       "model.learnable_threshold=true")),
+        Row("close_robot_mc_stored", "robot_close", "close, robot mode (stored state), motion-compensated",
+            overrides=("seq.learner=stored", "model.motion_compensation=true")),
     ],
 }
 
