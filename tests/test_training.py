@@ -255,7 +255,7 @@ def test_robot_mode_needs_a_learner_window(tmp_path):
 def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_path, photo):
     """State carried through the episode, moves compensated, synops penalised: it trains, logs the
     training batches' synops and reports the learner's gap against the acting policy."""
-    cfg = make_cfg("seq=robot", "seq.window=4", "model.motion_compensation=true", "loss.synops_weight=0.5",
+    cfg = make_cfg("seq=robot", "seq.learner=window", "seq.window=4", "model.motion_compensation=true", "loss.synops_weight=0.5",
                    "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
     res = run_cfg(cfg, tmp_path)
     gap = res["learner_gap"]

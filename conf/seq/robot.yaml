@@ -1,7 +1,9 @@
 # The robot's mode: one frame per decision, the state carried through the whole episode (never
-# reset inside it). The learner re-runs the last `window` frames of each transition from the zero
-# state (a burn-in): exact for an episode's first `window` steps, an approximation after, whose
-# gap eval.json reports as learner_gap.
+# reset inside it). The replay buffer keeps the policy's state with each transition, so the
+# learner runs one frame from the very state the policy acted with (exact; 146 kB per transition
+# with motion compensation, 254 kB without). seq.learner=window instead re-runs the last `window`
+# frames from the zero state: less memory, exact only for an episode's first `window` steps.
 mode: variable
 max_len: null
+learner: stored
 window: 8

@@ -80,7 +80,8 @@ SUITES: dict[str, list[Row]] = {
     # Issue #16: the state carried through the episode (seq=robot), ego-motion compensation and
     # the synops loss; synops per decision over the whole grid, first frames included.
     "sparsity": [
-        Row("robot_mc", "robot_far", "far, robot mode, motion-compensated", overrides=("model.motion_compensation=true",)),
+        Row("robot_mc", "robot_far", "far, robot mode (window learner), motion-compensated",
+            overrides=("seq.learner=window", "model.motion_compensation=true")),
         # The exact learner: the policy's state stored with each transition (seq.learner=stored).
         Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
             overrides=("seq.learner=stored", "model.motion_compensation=true")),
