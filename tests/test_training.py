@@ -252,15 +252,20 @@ def test_robot_mode_needs_a_learner_window(tmp_path):
     assert r.returncode == 2 and "seq.window" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_path, photo):
+@pytest.mark.parametrize("learner", ["window", "stored"])
+def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_path, photo, learner):
     """State carried through the episode, moves compensated, synops penalised: it trains, logs the
-    training batches' synops and reports the learner's gap against the acting policy."""
-    cfg = make_cfg("seq=robot", "seq.learner=window", "seq.window=4", "model.motion_compensation=true", "loss.synops_weight=0.5",
-                   "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
+    training batches' synops and reports the learner's gap against the acting policy (none with
+    the stored state; past the window, some with a 4-frame window)."""
+    cfg = make_cfg("seq=robot", f"seq.learner={learner}", "seq.window=4", "model.motion_compensation=true",
+                   "loss.synops_weight=0.5", "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
     res = run_cfg(cfg, tmp_path)
     gap = res["learner_gap"]
-    assert gap["window"] == 4 and gap["steps"] > gap["beyond_window_steps"] > 0
-    assert 0 <= gap["same_action"] <= 1 and gap["max_abs_dq"] >= gap["mean_abs_dq"] >= 0
+    assert gap["learner"] == learner and 0 <= gap["same_action"] <= 1 and gap["max_abs_dq"] >= gap["mean_abs_dq"] >= 0
+    if learner == "window":
+        assert gap["window"] == 4 and gap["steps"] > gap["beyond_window_steps"] > 0
+    else:
+        assert gap["window"] is None and gap["steps"] > 0 and gap["same_action"] == 1 and gap["max_abs_dq"] < 1e-5
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     col = rows[0].split(",").index("train_synops_per_frame")
     logged = [float(r.split(",")[col]) for r in rows[1:] if r.split(",")[col]]
