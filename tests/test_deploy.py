@@ -131,3 +131,23 @@ def test_controller_latency_bench_runs():
     out = main(["--steps", "5", "--frame", "120", "160"])
     for kind in ("ann", "sigma_delta"):
         assert 0 < out[kind]["ms_per_step_median"] < 1000 and out[kind]["ms_preprocess"] > 0
+
+
+def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
+    """pretrained/far_variable_sparse: config + best.pt, no training state; evaluate.py and the
+    controller load it on a fresh clone (a copy here, so that the repository is left as it is)."""
+    import shutil
+
+    src = ROOT / "pretrained" / "far_variable_sparse"
+    run = tmp_path / "policy"
+    shutil.copytree(src, run)
+    assert not (run / "checkpoints" / "last.pt").exists()
+    assert sum(f.stat().st_size for f in run.rglob("*") if f.is_file()) < 2 * 1024 * 1024
+    r = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), f"run={run}", "eval.starts=40"], capture_output=True,
+                       text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((run / "eval_far_variable.json").read_text())
+    assert res["success_rate"] >= 0.95 and res["synops_exact_per_decision"] < res["ann_macs_per_decision"] / 5
+    ctl = ArmController(run)
+    assert ctl.qnet.max_len is None and ctl.qnet.motion_compensation
+    assert ctl.step(_frames(1)[0]).q_values.shape == (4,)
