@@ -86,7 +86,7 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
             overrides=("seq.learner=stored", "model.motion_compensation=true")),
         Row("robot_mc_stored_l1", "robot_far",
-            "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
+            "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds", SEEDS,
             overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
                        "model.learnable_threshold=true")),
         Row("robot_mc_stored_l2", "robot_far",
@@ -527,8 +527,9 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     if pareto:
         fig_lines.insert(0, f"![accuracy against cost](figures/{pareto.name})")
         text += ["Synaptic operations per decision by the layer that receives them:", "", layers_table(stats),
-                 "The learner's gap (`learner_gap` in eval.json): its Q re-run on the stored window against the Q the "
-                 "policy acted with, over 200 greedy grid episodes:", "", gap_table(stats), ""]
+                 "The learner's gap (`learner_gap` in eval.json): its Q (re-run on the stored window, or one step from "
+                 "the stored state) against the Q the policy acted with, over 200 greedy grid episodes:", "",
+                 gap_table(stats), ""]
     if curves:
         text += [f"![learning curves](figures/{curves.name})", ""]
     text += fig_lines
