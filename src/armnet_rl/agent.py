@@ -126,8 +126,8 @@ def learner_window(cfg) -> int:
 def move_px(cfg) -> int:
     """The camera's move in observation pixels (4: a step of a tenth of the view on 40 px).
 
-    Motion compensation needs a whole multiple of 4 px; a :class:`~armnet_rl.config.ConfigError`
-    says so at start-up otherwise (``config.validate``)."""
+    Motion compensation needs a whole multiple of 4 px; ``training.run`` refuses anything else at
+    start-up with a :class:`~armnet_rl.config.ConfigError`."""
     scenario = run_scenario(cfg)
     return int(round(scenario.step_cm / scenario.view_cm * cfg.env.obs_size))
 
@@ -249,16 +249,12 @@ def make_exploration(cfg, actor, action_spec) -> tuple[TensorDictSequential, EGr
     return TensorDictSequential(actor, egreedy), egreedy
 
 
-def warms_up_with_policy(cfg) -> bool:
-    """A stateful policy runs during the warm-up too (random actions, eps = 1): the Collector's
-    own random frames would leave its state at zero while the episodes in flight go on."""
-    return is_stateful(cfg)
-
-
 def make_collector(cfg, env, policy) -> Collector:
     return Collector(
         env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
-        init_random_frames=0 if warms_up_with_policy(cfg) else cfg.collector.init_random_frames,
+        # A stateful policy acts during the warm-up too (training.collect: random actions, eps = 1):
+        # the Collector's own random frames would leave its state at zero mid-episode.
+        init_random_frames=0 if is_stateful(cfg) else cfg.collector.init_random_frames,
         device=cfg.device, storing_device="cpu", auto_register_policy_transforms=True,
     )
 

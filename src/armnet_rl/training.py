@@ -87,8 +87,8 @@ def build(cfg, run_dir: Path) -> Parts:
 def collect(p: Parts, it, frames: int):
     """The next collector batch. A stateful policy also acts during the warm-up (the first
     ``collector.init_random_frames``), with eps forced to 1: its actions are random, its state
-    follows the episodes (see ``agent.warms_up_with_policy``)."""
-    if not (A.warms_up_with_policy(p.cfg) and frames < p.cfg.collector.init_random_frames):
+    follows the episodes (see ``agent.make_collector``)."""
+    if not (A.is_stateful(p.cfg) and frames < p.cfg.collector.init_random_frames):
         return next(it)
     annealed = p.egreedy.eps.clone()
     p.egreedy.eps.fill_(1.0)
