@@ -93,8 +93,16 @@ SUITES: dict[str, list[Row]] = {
             "far, robot mode (stored state), motion-compensated, synops loss 2, learnt thresholds",
             overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=2.0",
                        "model.learnable_threshold=true")),
-        Row("close_robot_mc_stored", "robot_close", "close, robot mode (stored state), motion-compensated",
-            overrides=("seq.learner=stored", "model.motion_compensation=true")),
+        # The chosen recipe (robot_mc_stored_l1) unchanged in the close view (20 cm, 4992 starts).
+        Row("close_robot_mc_stored_l1", "robot_close",
+            "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
+            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
+                       "model.learnable_threshold=true")),
+        # The paper's fixed 5-frame mode with the same recipe: every decision restarts from the zero
+        # state with a full first frame, so its best point stays far above a tenth.
+        Row("fixed_mc_l1", "paper_far",
+            "far, fixed 5 frames, motion-compensated, synops loss 0.5, learnt thresholds",
+            overrides=("model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true")),
     ],
 }
 
