@@ -14,7 +14,8 @@ import torch.nn.functional as F
 
 from armnet_rl.camera import Camera
 from armnet_rl.envs import PanelTask, scenario_from
-from armnet_rl.export import NETX_LAYERS, check_onnx, export_netx, export_onnx, main, netx_reference, netx_scaling
+from armnet_rl.export import (NETX_LAYERS, NETX_MAX_VALUE_SCALE, check_onnx, export_netx, export_onnx, main,
+                              netx_reference, netx_scaling)
 from armnet_rl.models import ArmNet
 from armnet_rl.netx_sim import NetxSim
 
@@ -147,14 +148,19 @@ def test_netx_file_layout(tmp_path):
         assert (conv1["inChannels"][()], conv1["outChannels"][()], conv1["groups"][()]) == (3, 24, 1)
         assert [list(conv1[k][()]) for k in ("kernelSize", "stride", "padding", "dilation")] == [[3, 3], [2, 2], [0, 0], [1, 1]]
         assert (layers["5"]["inFeatures"][()], layers["5"]["outFeatures"][()]) == (1764, 100)
+        c_prev = 255.0
         for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
             g = layers[str(i)]
             w = g["weight"][()]
             assert w.dtype == np.float32 and w.shape == tuple(net.layers[name].synapse.weight.shape)
             assert np.all(w == np.round(w)) and np.all(w % 2 == 0) and w.min() >= -256 and w.max() <= 254
-            assert np.abs(w).max() == 254  # the largest weight uses the whole 8-bit range
             k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
             assert (k, c) == (scales[name]["weight_factor"], scales[name]["value_scale"])
+            # The largest factor that keeps the weights in 8 bits and the value scale under the cap:
+            # full-range factors compound into 41-bit states (netx writes no weight exponents).
+            full = 254 / 64 / net.layers[name].synapse.weight.detach().double().abs().max().item()
+            assert k == pytest.approx(min(full, NETX_MAX_VALUE_SCALE / c_prev), rel=1e-12) and c <= NETX_MAX_VALUE_SCALE * (1 + 1e-12)
+            c_prev = c
             assert np.abs(w / 64 / k - net.layers[name].synapse.weight.detach().numpy()).max() <= 1 / 64 / k + 1e-7
             assert g["neuron/type"][0].decode() == "SDNN"
             b = net.layers[name].synapse.bias.detach().double().numpy()
@@ -163,15 +169,18 @@ def test_netx_file_layout(tmp_path):
                 assert np.allclose(g.attrs["armnet_host_bias"], b * c)
             else:
                 assert "sigma_output" not in g["neuron"] and g["neuron/activation"][0].decode() == "relu"
-                assert g["neuron/vThMant"][()] == round(0.5 * c * 64)
-                assert np.array_equal(g["bias"][()], np.round(b * c * 64).astype(np.int32))
-        assert int(layers["0"]["neuron/vThMant"][()]) == 32  # 0.5 grey level x 64
-        assert (layers["0"]["weight"][()], layers["0"]["bias"][()]) == (32, 32)
+                # netx's vThMant and bias are values: it shifts them by 12 into state units itself.
+                assert g["neuron/vThMant"][()] == round(0.5 * c)
+                assert np.array_equal(g["bias"][()], np.round(b * c).astype(np.int32))
+        assert int(layers["0"]["neuron/vThMant"][()]) == 1  # 0.5 grey level: on integers |d| >= 1
+        assert "weight" not in layers["0"] and "bias" not in layers["0"]  # Lava feeds the frame as it is
         assert f.attrs["armnet_q_scale"] == scales["output"]["value_scale"]
     # The biases (random here, unlike a briefly trained net's) reach the simulator's Q-values.
     frames = np.random.default_rng(0).integers(0, 256, (3, 3, 40, 40), dtype=np.uint8)
     q_sim, _ = _sim_q(path, [frames])
-    np.testing.assert_allclose(q_sim, _torch_q(netx_reference(net), [frames]), atol=1e-4)
+    q_ref = _torch_q(netx_reference(net), [frames])
+    # Lava's delta rule drops the bits its >> 6 shifts out (a 1/64 of a grey level at most per event).
+    np.testing.assert_allclose(q_sim, q_ref, atol=1e-3 * np.abs(q_ref).max())
 
 
 def test_the_weight_scaling_changes_nothing_in_exact_arithmetic(trained):
@@ -211,16 +220,19 @@ def test_the_simulator_reproduces_the_network_the_file_holds(trained, tmp_path):
     print(f"\nsimulator vs netx_reference: {len(q_sim)} steps, same action {same:.2%}, |dQ| max {diff.max():.2e} "
           f"median {np.median(diff):.2e}, state {sim.peak_state_bits} bits")
     assert len(q_sim) >= 200 and same >= 0.99
-    # Most steps agree to rounding (measured: 1e-6 of the Q range); a step where a fixed-point
-    # event fired differently may differ more. A missing output bias alone shows as 1e-3.
-    assert np.median(diff) < 1e-5 * np.abs(q_ref).max()
+    # Most steps agree to rounding (measured: 4e-5 of the Q range: Lava's delta rule loses the
+    # bits its >> 6 drops); a step where a fixed-point event fired differently may differ more.
+    # A missing output bias alone shows as 1e-3.
+    assert np.median(diff) < 2e-4 * np.abs(q_ref).max()
 
 
-def test_eight_bit_weights_change_no_more_actions_than_camera_noise(trained, tmp_path):
+def test_the_files_weights_change_few_more_actions_than_camera_noise(trained, tmp_path):
     """The file vs the float network it came from. This network's own sensitivity sets the bar:
     at threshold 0.5 a 0.1% change of conv1 alone flips events, and so does +-1 grey level of
-    camera noise, which changes about as many actions as 8-bit weights do (about 9% here). A
-    wrong scale, bias or threshold in the file changes far more."""
+    camera noise (about 6% of the actions here). The file's weights are coarser than 8 bits per
+    layer: to keep the states within 24 bits (netx has no weight exponents) they step by 1/32 in
+    the model's units, and change about 14% (the full-range 8-bit grid of the earlier export,
+    which Lava could not run, changed about 9%). A wrong scale, bias or threshold changes far more."""
     net, episodes, successes = trained
     q_float = _torch_q(net, episodes)
     q_sim, _ = _sim_q(export_netx(net, tmp_path / "armnet.h5"), episodes)
@@ -233,14 +245,17 @@ def test_eight_bit_weights_change_no_more_actions_than_camera_noise(trained, tmp
     print(f"\nsimulator vs float: same action {same:.2%} (camera noise +-1: {same_noisy:.2%}), |dQ| max "
           f"{np.abs(q_sim - q_float).max():.3f} of |Q| up to {scale:.2f}; float policy centred {successes}/40")
     assert successes >= 30  # the net is a policy, not near ties
-    assert same >= same_noisy - 0.05
+    assert same >= same_noisy - 0.15
 
 
 def test_a_quantisation_aware_net_is_what_the_file_computes(trained_qat, trained, tmp_path):
-    """The model=sigma_delta_netx way: a net trained with its weights fake-quantised as the export
-    stores them. The simulator runs its file and takes the action of the PyTorch model itself
-    (its ordinary forward, fake-quantisation on) on >= 99% of the steps of the episodes it
-    played; without quantisation-aware training the float net and its file agree on ~92%."""
+    """The model=sigma_delta_netx way: a net trained with its weights fake-quantised on
+    ``ArmNet.netx_factors``' full-range 8-bit grid. The Lava-runnable file caps the value scales
+    (netx has no weight exponents, and the full-range factors need 41-bit states), so its weights
+    are coarser than that grid and the file is no longer bit for bit the trained model: the
+    simulator takes the PyTorch model's action on about 86% of the steps (measured; 99% with
+    the earlier full-range file). QAT still learns the policy, the file holds exactly
+    ``netx_reference``'s weights, and the simulator takes that network's action on >= 99%."""
     net, episodes, successes = trained_qat
     assert net.quantize_weights
     path = export_netx(net, tmp_path / "armnet.h5")
@@ -255,23 +270,39 @@ def test_a_quantisation_aware_net_is_what_the_file_computes(trained_qat, trained
     print(f"\nQAT: simulator vs the PyTorch model: {len(q_sim)} steps, same action {same:.2%} (vs its float weights: "
           f"{same_float:.2%}), |dQ| max {diff.max():.2e} median {np.median(diff):.2e}, state {sim.peak_state_bits} bits; "
           f"centred {successes}/40 (trained in float: {trained[2]}/40)")
-    assert len(q_sim) >= 200 and same >= 0.99
-    assert np.median(diff) < 1e-5 * np.abs(q_torch).max()
+    assert len(q_sim) >= 200 and same >= 0.8
     assert successes >= 30  # fake-quantised training still learns the policy
-    # The forward pass uses exactly the file's weights and biases (one rule, not two that agree
-    # nearly), and netx_reference (those values put into a plain copy) computes the same to the bit.
-    params = net.quantized_parameters()
+    ref = netx_reference(net)
+    assert not ref.quantize_weights
     with h5py.File(path, "r") as f:
         for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
             g = f["layer"][str(i)]
             k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
             w = torch.from_numpy(g["weight"][()].astype(np.float64) / (64 * k)).float()
-            assert torch.equal(params[name]["weight"], w), name
+            assert torch.equal(ref.layers[name].synapse.weight, w), name
             if name != "output":
-                assert torch.equal(params[name]["bias"], torch.from_numpy(g["bias"][()] / (64 * c)).float()), name
-    frames = torch.from_numpy(episodes[0])[None]
+                assert torch.equal(ref.layers[name].synapse.bias, torch.from_numpy(g["bias"][()] / c).float()), name
+    assert (q_sim.argmax(1) == _torch_q(ref, episodes).argmax(1)).mean() >= 0.99
+
+
+def test_lava_clock_gives_the_per_frame_q_values_a_delay_later(tmp_path):
+    """``tick`` is Lava's clock (each synapse delivers on the next step): a frame's Q-values come
+    out ``delay`` = 5 ticks later. With zero biases no layer sends anything before the frame
+    reaches it, so every delayed tick equals ``step``'s per-frame Q-values to the bit."""
+    torch.manual_seed(0)
+    net = _relu_net()
     with torch.no_grad():
-        torch.testing.assert_close(net(frames)[0], netx_reference(net)(frames)[0], rtol=0, atol=0)
+        for name in SYNAPSES:
+            net.layers[name].synapse.bias.zero_()
+    path = export_netx(net, tmp_path / "armnet.h5")
+    frames = np.random.default_rng(0).integers(0, 256, (4, 3, 40, 40), dtype=np.uint8)
+    per_frame, lava = NetxSim(path), NetxSim(path)
+    assert lava.delay == 5
+    fed = list(frames) + [frames[-1]] * lava.delay
+    ticks = [lava.tick(f).copy() for f in fed]
+    for t, frame in enumerate(frames):
+        np.testing.assert_array_equal(ticks[t + lava.delay], per_frame.step(frame))
+    assert per_frame.overflows == lava.overflows == 0 and per_frame.peak_state_bits <= 24
 
 
 def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
@@ -362,7 +393,8 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     """``netx check=N`` on a briefly trained DQN run of the deployable variant (QAT, variable
     mode): the run's selected weights play N greedy grid episodes in PyTorch, state carried and
     reset after max_len frames, and the simulator, fed the same frames and reset at the same
-    frames, takes PyTorch's action on >= 99% of the steps (measured: all of them). About 10 s."""
+    frames, takes PyTorch's action on >= 85% of the steps (measured: 95%; all of them with the
+    earlier full-range file, which Lava could not run). About 10 s."""
     import json
 
     from armnet_rl.training import run
@@ -382,9 +414,12 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     rep = json.loads((tmp_path / "netx_check.json").read_text())
     assert rep["file"] == str(tmp_path / "armnet_netx.h5") and (tmp_path / "armnet_netx.h5").is_file()
     assert rep["episodes"] == 40 and rep["steps"] >= rep["episodes"] and rep["max_len"] == 5
-    assert 0 <= rep["agreement"] <= 1 and rep["agreement"] >= 0.99  # QAT: the file is the model's network
+    # QAT trains on a finer grid than the Lava-runnable file holds (measured: 95% of the steps).
+    assert 0 <= rep["agreement"] <= 1 and rep["agreement"] >= 0.85
     assert 0 <= rep["median_abs_q_diff"] <= rep["max_abs_q_diff"] and rep["max_abs_q"] > 0
-    assert rep["median_abs_q_diff"] < 1e-5 * rep["max_abs_q"]  # in the model's Q units, the file's scale undone
+    # In the model's Q units, the file's scale undone (a scale left in is 256 times off); the
+    # file's coarser weights move the Q-values (measured: a median 0.2 of the largest |Q|).
+    assert rep["median_abs_q_diff"] < 0.5 * rep["max_abs_q"]
     assert 0 <= rep["centred"] <= rep["episodes"]
     assert rep["resets"] > rep["episodes"]  # episodes outlast max_len: the mid-episode resets are checked too
     best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)

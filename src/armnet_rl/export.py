@@ -4,11 +4,11 @@
   (the normalisation is inside), for ordinary inference runtimes; :func:`check_onnx` runs it
   with onnxruntime (or, without it, checks the graph with ``onnx``) against PyTorch.
 * :func:`export_netx`: the sigma-delta kind with ReLU after dense 100 (``model=sigma_delta_netx``,
-  trained with the file's 8-bit weights, or ``model=sigma_delta_relu``, trained in float) as a
-  Lava-DL netx HDF5 file in 8-bit fixed point; :mod:`armnet_rl.netx_sim` runs such a file in
-  numpy, frame by frame, as the chip would. :func:`netx_scaling` gives the per-layer factors,
+  or ``model=sigma_delta_relu``) as a Lava-DL netx HDF5 file in 8-bit fixed point that runs in
+  Lava (``make check-lava``); :mod:`armnet_rl.netx_sim` runs such a file in numpy, frame by frame
+  or Lava time step by time step, bit for bit as Lava does. :func:`netx_scaling` gives the per-layer factors,
   :func:`netx_reference` the PyTorch network with the file's 8-bit weights (to evaluate what
-  the chip will run with the usual tools; for a ``sigma_delta_netx`` net it is that net).
+  the chip will run with the usual tools).
 
 Command line (user errors print one line and exit 2)::
 
@@ -30,16 +30,17 @@ import torch
 from torch import nn
 
 from .models import INPUT_SCALE, ArmNet
-from .sdnn import WEIGHT_MANT, bias_mantissa, weight_mantissa
+from .sdnn import weight_factor, weight_mantissa
 
-__all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "netx_reference", "netx_scaling",
-           "NETX_LAYERS"]
+__all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
+           "netx_scaling", "NETX_LAYERS", "NETX_MAX_VALUE_SCALE"]
 
 #: The file's layers, in order: ``/layer/0`` is the input, ``/layer/6`` the Q-values.
 NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
-# File weights are ``weight x 64`` (WEIGHT_MANT), even integers in [-256, 254]: scaled weights in
-# [-4, 254/64] (sdnn.WEIGHT_MAX). The input layer works in grey levels: the network's pixel p / 255
-# times 255 (INPUT_SCALE). The rounding rules are armnet_rl.sdnn's, shared with quantize_weights.
+# File weights are ``weight x 64``, even integers in [-256, 254]; biases and thresholds are values
+# (netx shifts them by 12). The input layer works in grey levels: the network's pixel p / 255 times
+# 255 (INPUT_SCALE). The weight rounding rule is armnet_rl.sdnn's, shared with quantize_weights;
+# the factors are netx_scaling's (capped, unlike ArmNet.netx_factors: see export_netx).
 
 
 class _FramesToQ(nn.Module):
@@ -113,19 +114,38 @@ def _threshold(delta) -> float:
     return max(float(th), 0.0)  # a learnable threshold acts clamped at 0
 
 
-def netx_scaling(net: ArmNet) -> dict[str, dict[str, float]]:
+#: The largest value scale ``c_l`` of any layer (see :func:`netx_scaling`): netx keeps a state as
+#: ``value x 2**12`` (its spike_exp 6 + state_exp 6), so a 24-bit state (Loihi 2; Lava's fixed-point
+#: conv clamps its dendritic sums to 24 bits) holds values up to 2**11 = 2048. At ``c = 256`` a
+#: pre-activation of 8 model units (3 on a trained ArmNet) still fits. Overridable per export.
+NETX_MAX_VALUE_SCALE = 256.0
+#: netx's fixed-point units (lava-nc 0.10 / lava-dl 0.6): weights ``w x 64``; biases and thresholds
+#: (``vThMant``) in value units, shifted left by ``spike_exp + state_exp = 12`` into state units.
+NETX_WEIGHT_UNIT = 64
+NETX_VALUE_SHIFT = 12
+NETX_BIAS_LIMIT = 1 << 19  # bias x 4096 must fit Lava's int32 bias
+
+
+def netx_scaling(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> dict[str, dict[str, float]]:
     """The positive factors of the netx export, per layer (float64).
 
     Returns ``{"input": {"value_scale": 255.0}, "conv1": {"weight_factor": k, "value_scale": c},
-    ..., "output": {...}}``: layer ``l``'s weights are multiplied by ``k_l`` (so that its largest
-    |weight| becomes 254/64, the top of the 8-bit range) and every value of that layer (sigma,
-    activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``, with ``c_input = 255``.
-    ``value_scale`` of the output is the factor of the Q-values. See :func:`export_netx`. The
-    rule is :meth:`ArmNet.netx_factors`, which ``quantize_weights`` uses too.
+    ..., "output": {...}}``: layer ``l``'s weights are multiplied by ``k_l`` and every value of that
+    layer (sigma, activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``, with
+    ``c_input = 255`` (the input works in grey levels). ``k_l`` is the largest factor that keeps
+    the layer's largest |weight| inside the 8-bit range (``(254/64) / max|W_l|``) *and*
+    ``c_l <= max_value_scale``: netx has no per-layer weight exponent, so every factor above 1
+    multiplies the values of all later layers, and full-range factors (about 5 to 25 per layer)
+    made the states 41 bits wide, past Lava's int32 and Loihi 2's 24-bit states. At the default
+    (256) ``k_conv1 = 256/255`` and the later factors are 1 unless a layer's weights exceed the
+    8-bit range. ``value_scale`` of the output is the factor of the Q-values.
     """
     scales = {"input": {"value_scale": INPUT_SCALE}}
-    for name, (k, c) in net.netx_factors().items():
-        scales[name] = {"weight_factor": k.item(), "value_scale": c.item()}
+    c = INPUT_SCALE
+    for name in ("conv1", "conv2", "conv3", "dense1", "output"):
+        k = min(float(weight_factor(net.layers[name].synapse.weight)), max_value_scale / c)
+        c = c * k
+        scales[name] = {"weight_factor": k, "value_scale": c}
     return scales
 
 
@@ -134,32 +154,37 @@ def _mantissa(weight: torch.Tensor, k: float) -> np.ndarray:
     return weight_mantissa(weight, k).cpu().numpy()
 
 
-def netx_reference(net: ArmNet) -> ArmNet:
+def _bias_value(bias: torch.Tensor, c: float) -> np.ndarray:
+    """The file's hidden biases: ``c x bias`` rounded to the nearest integer (netx's value units), float64."""
+    return np.round(bias.detach().double().cpu().numpy() * c)
+
+
+def netx_reference(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> ArmNet:
     """A copy of ``net`` whose weights and biases are the netx file's, in ``net``'s own units.
 
     Each weight becomes ``mantissa / 64 / k_l`` (the 8-bit value the file holds, scaled back),
-    each hidden bias ``round(64 c_l b) / (64 c_l)``: :meth:`ArmNet.quantized_parameters`, so for a
-    net trained with ``quantize_weights=True`` this computes exactly what that net computes.
+    each hidden bias ``round(c_l b) / c_l``; the Q-values' bias stays as it is (the host adds it).
     Thresholds stay as they are. This is the network the file computes, up to the fixed-point
-    rounding of events and thresholds (far finer than the weights'), so it can be evaluated
-    (``evaluate``, the robot protocol) to see what 8 bits cost a net trained without them.
+    rounding of events and thresholds, so it can be evaluated (``evaluate``, the robot protocol)
+    to see what the file's weights cost. Fake-quantisation is switched off in the copy: a
+    ``model=sigma_delta_netx`` net was trained on ``ArmNet.netx_factors``' full-range grid, which
+    is finer than the file's bounded one (see :func:`netx_scaling`).
     """
     _check_netx(net)
     import copy
 
     ref = copy.deepcopy(net)
-    ref.quantize_weights = False  # its parameters are the quantised values already
+    ref.quantize_weights = False  # its parameters are the file's values
     with torch.no_grad():
-        for name, params in net.quantized_parameters().items():
-            syn = ref.layers[name].synapse
-            syn.weight.copy_(params["weight"])
-            syn.bias.copy_(params["bias"])
+        for name, s in netx_scaling(net, max_value_scale).items():
+            if name == "input":
+                continue
+            syn, k, c = ref.layers[name].synapse, s["weight_factor"], s["value_scale"]
+            src = net.layers[name].synapse
+            syn.weight.copy_(torch.from_numpy(_mantissa(src.weight, k) / (NETX_WEIGHT_UNIT * k)))
+            if name != "output":
+                syn.bias.copy_(torch.from_numpy(_bias_value(src.bias, c) / c))
     return ref
-
-
-def _vth_mant(threshold_scaled: float) -> int:
-    # Nearest, not int(): 0.5 grey levels x 64 may come out as 31.999... in floating point.
-    return int(math.floor(threshold_scaled * WEIGHT_MANT + 0.5))
 
 
 def _bytes(g, name: str, value: str) -> None:
@@ -167,13 +192,14 @@ def _bytes(g, name: str, value: str) -> None:
     g.create_dataset(name, (1,), "S10", [value.encode("ascii")])
 
 
-def export_netx(net: ArmNet, path: str | Path) -> Path:
+def export_netx(net: ArmNet, path: str | Path, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> Path:
     """Write a trained sigma-delta ArmNet with ReLU after dense 100 as a Lava-DL netx HDF5 file.
 
     Refuses (one-line ``ValueError``) an ANN (``kind="ann"``) and the paper's TanH variant: netx's
     sigma-delta neurons compute ReLU only, so a TanH net would run as another function. Train
-    ``model=sigma_delta_netx`` instead (or ``model=sigma_delta_relu``, see *What 8 bits cost*).
-    Returns the path.
+    ``model=sigma_delta_netx`` instead (or ``model=sigma_delta_relu``). Returns the path. The
+    file runs in Lava-DL netx 0.6 (``lava.lib.dl.netx.hdf5.Network``), checked bit for bit
+    against :mod:`armnet_rl.netx_sim` by ``make check-lava`` (``tools/check_lava.py``).
 
     **Layout** (lava-dl netx, as slayer's ``export_hdf5`` writes it): ``/layer/<i>/`` for
     ``i, name in enumerate(NETX_LAYERS)``: ``input, conv1, conv2, conv3, flatten, dense1, output``.
@@ -181,81 +207,65 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
     flatten ``[C*H*W, 1, 1]``). Convs: ``inChannels, outChannels, kernelSize, stride, padding,
     dilation, groups`` and ``weight [C_out, C_in, kH, kW]`` (PyTorch's cross-correlation layout,
     which netx flips for Lava itself); dense: ``inFeatures, outFeatures, weight [out, in]``, the
-    inputs in PyTorch's ``C, H, W`` flatten order (netx's too). Weights are integer-valued float32,
-    ``scaled weight x 64``: even values in [-256, 254]. ``neuron/type = SDNN``,
-    ``neuron/activation = relu``, ``neuron/vThMant`` = the scaled threshold x 64, rounded to the
-    nearest integer; the output has ``neuron/sigma_output`` (a sigma only: no ReLU, no delta).
+    inputs in PyTorch's ``C, H, W`` flatten order (netx's too). ``neuron/type = SDNN``; the
+    output has ``neuron/sigma_output`` (netx makes it a plain ``Sigma``: no ReLU, no delta, no
+    bias). netx reads no ``neuron/activation`` (its SDNN neurons are ReLU); the hidden layers
+    carry ``relu`` as slayer writes it.
 
-    **Biases**: netx reads an optional ``bias`` in conv and dense layers and hands it to the
-    SigmaDelta neuron as an integer mantissa (Lava shifts it by the state exponent), which adds
-    it after the sigma, before the ReLU, as ``ArmNet`` does. So conv1..3 and dense1 get
-    ``bias`` = scaled bias x 64, int32, per channel ``[C_out]`` or per unit ``[F]``. netx's output
-    is a plain ``Sigma`` process, which takes no bias (a ``bias`` there would fail to load), yet
-    the Q-values' bias changes the argmax: it is written as the attribute ``armnet_host_bias``
-    (scaled Q units, float64) on ``/layer/6``, for the host to add to what the chip's sigma
-    outputs. :mod:`armnet_rl.netx_sim` does so.
+    **Units** (netx 0.6 with lava-nc 0.10's fixed-point models, spike_exp = state_exp = 6):
+    weights are integer-valued float32, ``scaled weight x 64``: even values in [-256, 254]. A
+    neuron's state is ``value x 4096``; ``neuron/vThMant`` and ``bias`` are *values* (netx shifts
+    both left by 12), so ``vThMant = round(c_l x threshold)`` and ``bias = round(c_l x b)``, int32,
+    per channel ``[C_out]`` or per unit ``[F]``. Graded events are ``value x 64`` (the state shifted
+    right by 6, rounding down: what the shift drops is lost, not carried).
 
-    **Weight scaling.** 8-bit weights step by 1/32 in [-4, 4); trained weights are far smaller
-    (dense1's std is about 0.04), so as they are they would round to a few levels. Every hidden
-    activation is a ReLU, which is positively homogeneous: ``relu(c z) = c relu(z)`` for c > 0,
-    and so is the delta encoder: ``|c d| >= c th`` exactly when ``|d| >= th``, and then it sends
-    ``c d``. Write ``c_0 = 255`` and, for the layers ``l = conv1 .. output`` with weights ``W_l``,
-    ``k_l = (254/64) / max|W_l|`` and ``c_l = c_{l-1} k_l``. If the input is multiplied by ``c_0``,
-    its threshold by ``c_0``, layer l's weights by ``k_l`` and its bias and threshold by ``c_l``,
-    then, by induction over the layers: the events that reach layer l are ``c_{l-1}`` times the
-    original ones, its sigma is ``k_l W_l (c_{l-1} x) = c_l (W_l x)``, plus the bias ``c_l b_l`` and
-    after the ReLU ``c_l`` times the original activation, which the delta encoder (threshold
-    ``c_l th``) sends exactly where the original sends, as ``c_l`` times its events. Every state
-    is ``c_l`` times the original; the Q-values are ``c_output`` times the original, so in exact
-    arithmetic the same events fire at the same steps and the argmax does not change. Only the
-    rounding to 8 bits (a step of 1/254 of each layer's largest weight) and to the fixed-point
-    units below makes the file's network differ. The factors are in the file: attributes
-    ``armnet_weight_factor`` (k) and ``armnet_value_scale`` (c) on each layer group, and
-    ``armnet_input_scale`` (255) and ``armnet_q_scale`` (``c_output``) on the root.
+    **Input.** netx's input layer is a ``Delta`` neuron fed at ``net.in_layer.neuron.a_in``
+    with integers (in value units), not a transform of the frame: feed the uint8 frame as it
+    comes from the camera, reordered to netx's ``[W, H, C]``. The network sees p / 255 with the
+    delta threshold ``input_threshold`` (default 0.5 / 255), so ``c_0 = 255``: the values are grey
+    levels and the input's ``vThMant`` is ``ceil(255 x input_threshold)`` (1: on integers
+    ``|d| >= 1`` is ``|d| >= 0.5``). There is no input ``weight``/``bias``: netx keeps them only as
+    an unused ``transform`` (``2 w x - w + b``, for x in [0, 1]).
 
-    **Input.** The network sees pixels p / 255 with the delta threshold ``input_threshold``
-    (default 0.5 / 255). With ``c_0 = 255`` the input layer works in grey levels: its values are
-    p itself, its threshold 255 x ``input_threshold`` (0.5 grey level: every change of one level
-    or more is sent, as in PyTorch), ``vThMant`` 32. netx's input transform is
-    ``2 weight x - weight + bias`` applied to the frame it is given; ``weight = bias = 32`` make it
-    ``64 x``, the grey level x in the 1/64 units of Lava's graded messages. Feed netx the uint8
-    frame as it comes from the camera, ``[C, H, W]`` (netx itself orders it W, H, C).
+    **Weight scaling.** Every hidden activation is a ReLU, which is positively homogeneous:
+    ``relu(c z) = c relu(z)`` for c > 0, and so is the delta encoder: ``|c d| >= c th`` exactly
+    when ``|d| >= th``, and then it sends ``c d``. With the factors of :func:`netx_scaling`, the
+    input multiplied by ``c_0``, layer l's weights by ``k_l`` and its bias and threshold by ``c_l``,
+    every state is ``c_l`` times the original and the Q-values ``c_output`` times, so in exact
+    arithmetic the same events fire and the argmax does not change. The factors are in the
+    file: attributes ``armnet_weight_factor`` (k) and ``armnet_value_scale`` (c) on each layer
+    group, ``armnet_input_scale`` (255) and ``armnet_q_scale`` (``c_output``) on the root.
+    The Q-values' bias, which netx's sigma output cannot hold, is the attribute
+    ``armnet_host_bias`` (scaled Q units, float64) on ``/layer/6``, for the host to add.
 
-    **What 8 bits cost.** At threshold 0.5 the sigma-delta network is sensitive to small changes:
-    a change of one event moves a unit's reconstruction by a whole threshold. On a briefly trained
-    float net (``model=sigma_delta_relu``, tests/test_export.py) the file's network took the float
-    network's action on about 92% of the steps of recorded episodes, about as often as the float
-    network itself does under +-1 grey level of camera noise (91%). In closed loop a net trained
-    the same way centred 94 of 100 random far-view starts driven by the simulator, 95 driven by
-    PyTorch. :func:`netx_reference` gives the PyTorch network with the file's weights, for
-    measuring this on a real run with the usual evaluation. Trained with ``quantize_weights=True``
-    (``model=sigma_delta_netx``: every forward pass uses the weights and biases this function
-    writes, by the same rule, :meth:`ArmNet.netx_factors` and :mod:`armnet_rl.sdnn`'s rounding, with a
-    straight-through gradient) the model *is* the file's network: the simulator took its action
-    on 99.7% of the steps of its recorded episodes (the rest: fixed point, whose events are
-    rounded down to 1/64 of a scaled value, the residual sent later).
-
-    **Dynamic range.** The states grow with ``c_l`` (about 3e6 by dense1, 4e7 for the Q-values, on
-    that net): 43 bits in 1/4096 units, past the 24 bits of Loihi 2's neuron state. On the chip
-    this file needs per-layer weight exponents as well (netx sets them itself only for dense
-    layers). The reference simulator works in 64-bit integers and reports the bits its states
-    needed (``NetxSim.peak_state_bits``).
+    **Precision against range.** netx has no weight exponent a file could set (it derives one
+    for dense layers from the integers themselves, which changes nothing), so the 8-bit weights
+    have 6 fractional bits in the units of their layer's values, and a factor ``k_l > 1`` that
+    uses more of the range multiplies every later state. ``max_value_scale`` caps ``c_l``: the
+    default keeps the values near grey levels and the states of a trained ArmNet within 24 bits,
+    at the cost of coarse weights (a step of 1/32 in model units: dense1's weights, std about
+    0.04, get a few levels). A ``model=sigma_delta_netx`` net is trained on the finer full-range
+    grid of ``ArmNet.netx_factors``, so the file is not bit for bit that net; the chip could run
+    that grid only with per-layer weight exponents (Loihi 2 has them; netx 0.6 does not write
+    them and Lava's fixed-point conv ignores them). :func:`netx_reference` gives the PyTorch
+    network with the file's weights.
     """
     _check_netx(net)
     import h5py
 
     path = Path(path)
-    scales = netx_scaling(net)
+    scales = netx_scaling(net, max_value_scale)
     in_shape = (net.in_channels, net.image_size, net.image_size)
     th_in = _threshold(net.layers["input"].delta)
     with h5py.File(path, "w") as f:
-        f.attrs["armnet_format"] = "armnet_rl netx export 1"
+        f.attrs["armnet_format"] = "armnet_rl netx export 2"
         f.attrs["armnet_input_scale"] = INPUT_SCALE
         f.attrs["armnet_q_scale"] = scales["output"]["value_scale"]
+        f.attrs["armnet_max_value_scale"] = float(max_value_scale)
         f.attrs["armnet_description"] = (
             "ArmNet sigma-delta ReLU; each layer's weights x armnet_weight_factor, its values (bias, threshold, "
             "states) x armnet_value_scale; Q-values x armnet_q_scale; the output's bias is armnet_host_bias, "
-            "added on the host; the input is the uint8 frame [C, H, W] (grey levels)")
+            "added on the host; feed the uint8 frame (grey levels) to the input neuron's a_in as [W, H, C]")
         layers = f.create_group("layer")
         shape = in_shape
         for i, name in enumerate(NETX_LAYERS):
@@ -266,9 +276,9 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
             if name == "input":
                 _bytes(g, "type", "input")
                 g["shape"] = np.array(shape)
-                g["weight"], g["bias"] = np.float32(32), np.float32(32)  # netx: 2*32*x - 32 + 32 = 64 x
                 _bytes(g, "neuron/type", "SDNN")
-                g["neuron/vThMant"] = _vth_mant(th_in * INPUT_SCALE)
+                # Integer inputs: |d| >= ceil(t) is |d| >= t (the tolerance keeps 0.5 x 255 / 255 at 1).
+                g["neuron/vThMant"] = max(0, math.ceil(th_in * INPUT_SCALE - 1e-9))
                 g.attrs["armnet_value_scale"] = INPUT_SCALE
                 g.attrs["armnet_threshold"] = th_in
             elif name == "flatten":
@@ -278,7 +288,6 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
                 syn = block.synapse
                 k, c = scales[name]["weight_factor"], scales[name]["value_scale"]
                 mant = _mantissa(syn.weight, k).astype(np.float32)
-                bias = syn.bias.detach().double().cpu().numpy() * c  # scaled units
                 if name.startswith("conv"):
                     _bytes(g, "type", "conv")
                     g["shape"] = np.array(out)
@@ -294,16 +303,17 @@ def export_netx(net: ArmNet, path: str | Path) -> Path:
                 _bytes(g, "neuron/type", "SDNN")
                 if name == "output":
                     g["neuron/sigma_output"] = True
-                    g.attrs["armnet_host_bias"] = bias
+                    g.attrs["armnet_host_bias"] = syn.bias.detach().double().cpu().numpy() * c
                 else:
-                    bias_mant = bias_mantissa(syn.bias, c).cpu().numpy()
-                    if np.abs(bias_mant).max(initial=0) >= 2**31:
-                        raise ValueError(f"{name}'s scaled bias {np.abs(bias).max():.3g} does not fit netx's int32 "
-                                         "bias: the weights are too uneven across layers to export")
-                    g["bias"] = bias_mant.astype(np.int32)
-                    _bytes(g, "neuron/activation", "relu")
+                    bias = _bias_value(syn.bias, c)
                     th = _threshold(block.neuron.delta)
-                    g["neuron/vThMant"] = _vth_mant(th * c)
+                    vth = int(math.floor(th * c + 0.5))
+                    if np.abs(bias).max(initial=0) >= NETX_BIAS_LIMIT or vth >= NETX_BIAS_LIMIT:
+                        raise ValueError(f"{name}'s scaled bias {np.abs(bias).max():.3g} or threshold {vth} is not below "
+                                         f"2**19 (netx shifts both by 12 into Lava's int32): lower max_value_scale")
+                    g["bias"] = bias.astype(np.int32)
+                    _bytes(g, "neuron/activation", "relu")
+                    g["neuron/vThMant"] = vth
                     g.attrs["armnet_threshold"] = th
                 g.attrs["armnet_weight_factor"] = k
                 g.attrs["armnet_value_scale"] = c
@@ -316,25 +326,12 @@ CHECK_EPISODES = 100
 
 
 @torch.no_grad()
-def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) -> dict:
-    """The netx file ``path`` beside the run's PyTorch policy, on episodes that policy plays.
+def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[list[tuple[np.ndarray, bool, np.ndarray]]], int, dict]:
+    """``episodes`` greedy episodes of the run's policy, as :func:`check_netx_run` plays them.
 
-    ``qnet`` is the run's Q-module in variable mode (``ArmController(...).qnet``, a
-    :class:`~armnet_rl.qnet.SigmaDeltaQNet` holding the weights the file was written from). It
-    plays ``episodes`` greedy episodes of the run's scenario from starts spread over the
-    evaluation grid (``select_starts(grid_starts(...))``, as evaluation does; all of the grid if it
-    has fewer), one frame per decision, its state carried from frame to frame and reset at each
-    episode and after ``seq.max_len`` frames, as the run's policy acts (the module's own rule),
-    whatever ``seq.mode`` the run trained with. The camera is the evaluation's (``eval.augment``).
-    The simulator (:class:`~armnet_rl.netx_sim.NetxSim`) is then fed the same frames and reset at
-    the same frames; it does not act: both see what PyTorch's actions led to.
-
-    Returns ``steps``, ``episodes``, ``agreement`` (fraction of steps where the simulator's
-    argmax is PyTorch's), ``max_abs_q_diff`` / ``median_abs_q_diff`` (per step the largest
-    |Q difference| over the actions, in the model's Q units, the file's ``armnet_q_scale``
-    undone), ``max_abs_q`` (PyTorch's largest |Q|, for scale), ``centred`` (episodes PyTorch
-    centred), ``resets`` (state resets, episode starts and ``max_len`` resets together: more than
-    ``episodes`` once an episode outlasts ``max_len``), ``peak_state_bits`` and the settings used.
+    Returns ``(recorded, centred, info)``: per episode the list of ``(frame uint8 [C, H, W],
+    reset, PyTorch's Q-values)`` per step (``reset``: the policy started from the zero state at
+    that frame), the episodes PyTorch centred, and ``{"episodes", "scenario", "max_len", "augment"}``.
     """
     from omegaconf import OmegaConf
     from torchrl.modules import QValueActor
@@ -342,7 +339,6 @@ def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) 
     from .agent import make_scene, make_train_env, run_scenario
     from .envs import grid_starts
     from .evaluation import _act_on_unfinished, select_starts
-    from .netx_sim import NetxSim
     from .qnet import STEP_KEY, SigmaDeltaQNet
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -387,6 +383,35 @@ def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) 
         recorded += episodes_here
     qnet.train(was_training)
 
+    return recorded, centred, {"episodes": n, "scenario": scenario.name, "max_len": cfg.seq.max_len,
+                               "augment": cfg.eval.augment}
+
+
+@torch.no_grad()
+def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) -> dict:
+    """The netx file ``path`` beside the run's PyTorch policy, on episodes that policy plays.
+
+    ``qnet`` is the run's Q-module in variable mode (``ArmController(...).qnet``, a
+    :class:`~armnet_rl.qnet.SigmaDeltaQNet` holding the weights the file was written from). It
+    plays ``episodes`` greedy episodes of the run's scenario from starts spread over the
+    evaluation grid (``select_starts(grid_starts(...))``, as evaluation does; all of the grid if it
+    has fewer), one frame per decision, its state carried from frame to frame and reset at each
+    episode and after ``seq.max_len`` frames, as the run's policy acts (the module's own rule),
+    whatever ``seq.mode`` the run trained with. The camera is the evaluation's (``eval.augment``).
+    The simulator (:class:`~armnet_rl.netx_sim.NetxSim`) is then fed the same frames and reset at
+    the same frames; it does not act: both see what PyTorch's actions led to.
+
+    Returns ``steps``, ``episodes``, ``agreement`` (fraction of steps where the simulator's
+    argmax is PyTorch's), ``max_abs_q_diff`` / ``median_abs_q_diff`` (per step the largest
+    |Q difference| over the actions, in the model's Q units, the file's ``armnet_q_scale``
+    undone), ``max_abs_q`` (PyTorch's largest |Q|, for scale), ``centred`` (episodes PyTorch
+    centred), ``resets`` (state resets, episode starts and ``max_len`` resets together: more than
+    ``episodes`` once an episode outlasts ``max_len``), ``peak_state_bits`` and the settings used.
+    """
+    from .netx_sim import NetxSim
+
+    recorded, centred, info = play_netx_episodes(cfg, qnet, episodes)
+    n, scenario_name = info["episodes"], info["scenario"]
     sim = NetxSim(path)
     q_torch, q_sim, resets = [], [], 0
     for steps in recorded:
@@ -409,9 +434,9 @@ def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) 
         "centred": centred,
         "resets": resets,
         "peak_state_bits": sim.peak_state_bits,
-        "scenario": scenario.name,
-        "max_len": cfg.seq.max_len,
-        "augment": cfg.eval.augment,
+        "scenario": scenario_name,
+        "max_len": info["max_len"],
+        "augment": info["augment"],
         "starts": "select_starts(grid_starts)",
     }
 
