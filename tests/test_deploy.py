@@ -30,8 +30,10 @@ def _frames(n, size=(240, 320), seed=0):
     return [np.ascontiguousarray(base[4 * i : 4 * i + size[0], 4 * i : 4 * i + size[1]]) for i in range(n)]
 
 
-def test_controller_carries_state_like_the_variable_mode_and_resets(trained_run):
-    ctl = ArmController(trained_run, max_steps=50)
+@pytest.mark.parametrize("engine", ["events", "dense"])
+def test_controller_carries_state_like_the_variable_mode_and_resets(trained_run, engine):
+    ctl = ArmController(trained_run, max_steps=50, engine=engine)
+    assert ctl.engine == engine
     frames = _frames(7)
     q = np.stack([ctl.step(f).q_values for f in frames])
     # The same frames through the network in sequence mode (zero state, reset every max_len = 3).
@@ -125,12 +127,24 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
     assert r.returncode == 2 and "not a directory" in r.stderr
 
 
-def test_controller_latency_bench_runs():
+def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():
     from armnet_rl.bench.deploy_bench import main
 
-    out = main(["--steps", "5", "--frame", "120", "160"])
-    for kind in ("ann", "sigma_delta"):
-        assert 0 < out[kind]["ms_per_step_median"] < 1000 and out[kind]["ms_preprocess"] > 0
+    out = main(["--starts", "2", "--steps", "3"])
+    ann, sd = out["pretrained/far_ann"], out["pretrained/far_variable_sparse"]
+    assert set(ann) >= {"dense", "ann_dense_floor_ms"} and set(sd) >= {"events", "dense"}
+    assert 2 <= sd["frames"] <= 6 and 0 < sd["events"]["synops_per_frame_mean"] < 1_612_120
+    assert out["events_over_ann_dense_median"] > 0
+    with pytest.raises(SystemExit):
+        main(["--starts", "0"])
+
+
+def test_controller_engine_is_checked():
+    with pytest.raises(ValueError, match="engine must be one of"):
+        ArmController.from_weights(make_cfg("model=sigma_delta"), None, engine="fast")
+    with pytest.raises(ValueError, match="sigma-delta network on the CPU"):
+        ArmController.from_weights(make_cfg("model=ann"), None, engine="events")
+    assert ArmController.from_weights(make_cfg("model=ann"), None).engine == "dense"
 
 
 def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):

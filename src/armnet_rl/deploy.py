@@ -24,10 +24,13 @@ import torch
 
 from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .cli import _one_line
+from .events import EventDrivenArmNet
 from .scene import PanelScene
+from .sdnn import NO_MOVE
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
 
+ENGINES = ("auto", "events", "dense")
 _MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])  # up, down, left, right (image axes)
 
 
@@ -70,30 +73,40 @@ class ArmController:
         max_steps: decisions per approach (the paper used 10 on the robot).
         bgr: frames come in OpenCV's BGR order (default RGB).
 
+        engine: how the network runs. ``"events"``: event-driven (:mod:`armnet_rl.events`, numpy,
+            sigma-delta on the CPU only): only the events' synapses are computed, so a frame
+            costs in proportion to what changed. ``"dense"``: the PyTorch network, every layer
+            in full (the ANN's only way). ``"auto"`` (default): events for a sigma-delta run on
+            the CPU, dense otherwise. Both give the same Q-values (up to float rounding).
+
     A sigma-delta model runs in variable mode whatever it was trained with (that is what the
-    robot does: one new frame per decision, state carried); an ANN runs frame by frame.
+    robot does: one new frame per decision, state carried, and reset every ``seq.max_len``
+    frames as in training; ``seq=robot``: never); an ANN runs frame by frame.
     ``reset()`` starts a new approach (zero state).
     """
 
-    def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu"):
+    def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu",
+                 engine: str = "auto"):
         from .reevaluate import load_run, trained_weights
 
         cfg, payload = load_run(Path(run))
-        self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device)
+        self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device, engine)
 
     @classmethod
     def from_weights(cls, cfg, weights: dict | None, max_steps: int = 10, bgr: bool = False,
-                     device: str = "cpu") -> "ArmController":
+                     device: str = "cpu", engine: str = "auto") -> "ArmController":
         """A controller from a config and an ArmNet ``state_dict`` (None: untrained, for benchmarks)."""
         self = cls.__new__(cls)
-        self._setup(cfg, weights, max_steps, bgr, device)
+        self._setup(cfg, weights, max_steps, bgr, device, engine)
         return self
 
-    def _setup(self, cfg, weights, max_steps, bgr, device) -> None:
+    def _setup(self, cfg, weights, max_steps, bgr, device, engine) -> None:
         from .agent import make_run_qnet, run_scenario
 
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.cfg = cfg
         self.max_steps = max_steps
         self.bgr = bool(bgr)
@@ -109,13 +122,28 @@ class ArmController:
                 raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {_one_line(exc)}") from None
         self.qnet.net.to(device).eval()
         self.device = device
+        sigma_delta = m.kind == "sigma_delta"
+        if engine == "auto":
+            engine = "events" if sigma_delta and torch.device(device).type == "cpu" else "dense"
+        if engine == "events" and not (sigma_delta and torch.device(device).type == "cpu"):
+            raise ValueError(f"engine='events' runs a sigma-delta network on the CPU, got model.kind={m.kind!r} on device={device!r}")
+        self.engine = engine
+        self.events = EventDrivenArmNet(self.qnet.net) if engine == "events" else None
+        # The variable mode's reset rule in training (SigmaDeltaQNet.max_len; None: never).
+        self.max_len = self.qnet.max_len if sigma_delta else None
         self.reset()
 
     def reset(self) -> None:
         """Start a new approach: zero state, step counter 0."""
-        self.state = None
+        self._start_state()
         self.steps = 0
         self.last_action: int | None = None
+
+    def _start_state(self) -> None:
+        self.state = None
+        self.frames_in_state = 0
+        if self.events is not None:
+            self.events.reset()
 
     def preprocess(self, frame: np.ndarray) -> np.ndarray:
         """Centre square of a camera frame, shrunk to the policy's input: ``[C, size, size]`` uint8."""
@@ -133,30 +161,16 @@ class ArmController:
             return cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)[None]
         return np.ascontiguousarray(small.transpose(2, 0, 1))
 
-    @torch.no_grad()
     def step(self, frame: np.ndarray) -> Decision:
         """Decide on one camera frame (any size); advances the state by this frame."""
-        from tensordict import TensorDict
-
-        from .qnet import MOVE_KEY, STATE_KEY
-
-        obs = torch.from_numpy(self.preprocess(frame)).to(self.device)[None]  # [1, C, H, W]
-        td = TensorDict({"observation": obs, "is_init": torch.tensor([[self.state is None]], device=self.device)},
-                        batch_size=[1])
-        if self.state is not None:
-            td.update(self.state)
-        if self.qnet.motion_compensation:
-            # It knows what it commanded: the move that led to this frame (-1 on the first).
-            move = -1 if self.state is None or self.last_action is None else self.last_action % 4
-            td.set(MOVE_KEY, torch.tensor([move], device=self.device))
-        td = self.qnet(td)
-        if ("next", STATE_KEY) in td.keys(True):
-            # The module's recurrent convention: the next state comes back under "next".
-            self.state = td.get("next").select(STATE_KEY)
-        else:
-            self.state = TensorDict({}, batch_size=[1])
+        obs = self.preprocess(frame)
+        if self.max_len is not None and self.frames_in_state >= self.max_len:
+            self._start_state()  # as SigmaDeltaQNet does after max_len frames
+        # It knows what it commanded: the move that led to this frame (none on a fresh state).
+        move = NO_MOVE if self.frames_in_state == 0 or self.last_action is None else self.last_action % 4
+        q = self.events.step(obs, move) if self.events is not None else self._dense_step(obs, move)
+        self.frames_in_state += 1
         self.steps += 1
-        q = td["action_value"][0].cpu().numpy()
         action = int(q.argmax())
         opposite = {0: 1, 1: 0, 2: 3, 3: 2}  # by direction; fine moves (4-7) undo fine moves
         last = self.last_action
@@ -164,6 +178,16 @@ class ArmController:
         self.last_action = action
         return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps,
                         direction=action % 4, step_cm=self.scenario.action_step_cm(action))
+
+    @torch.no_grad()
+    def _dense_step(self, obs: np.ndarray, move: int) -> np.ndarray:
+        """One frame through the PyTorch network, the state carried in ``self.state``."""
+        net = self.qnet.net
+        frames = torch.from_numpy(obs).to(self.device)[None, None]  # [1, 1, C, H, W]
+        moves = torch.tensor([[move]], device=self.device) if net.motion_compensation else None
+        q, state = net(frames, self.state, moves=moves)
+        self.state = state if net.kind == "sigma_delta" else None
+        return q[0, 0].cpu().numpy()
 
 
 # ---------------------------------------------------------------------- simulated robot
