@@ -24,3 +24,10 @@ bench: $(STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# The netx export in real Lava (lava-dl 0.6 in a Python 3.10 venv of its own, .venv-lava; never in
+# .venv): trains a sigma_delta_netx policy briefly, or takes RUN=outputs/<run>, and writes
+# <run>/lava_check.json. See tools/check_lava.sh.
+.PHONY: check-lava
+check-lava: $(STAMP)
+	bash tools/check_lava.sh $(RUN)
