@@ -18,7 +18,7 @@ import torch
 from .envs import grid_starts
 from .scene import PanelScene
 
-__all__ = ["evaluate", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
+__all__ = ["evaluate", "fewest_steps", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
 
 
 def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
@@ -38,6 +38,40 @@ def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px, px_per_cm: float
     return np.hypot(off[:, 0], off[:, 1]) / px_per_cm
 
 
+def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int = 1) -> np.ndarray:
+    """The fewest moves that end an episode from each start ``[N, 2]`` px in success: ``[N]`` int.
+
+    An episode succeeds on the first move that lands within ``radius_px`` of the target, and the
+    moves keep the view centre on the lattice of spacing ``step_px / fine`` through the start
+    (``fine``: fine moves per coarse step, 1 for the paper's four moves). The moves to a lattice
+    offset ``u`` (in fine moves, per axis) are whole steps and the rest in fine moves, or one step
+    past and back, whichever is fewer. ``step_px`` and ``radius_px``: one number or one per start.
+    At least one move: a start already inside the radius must still move (and may come back).
+    -1 where no lattice point lies within the radius (no policy can succeed from there).
+    """
+    starts = np.asarray(starts_px, dtype=np.float64).reshape(-1, 2)
+    n = len(starts)
+    unit = np.broadcast_to(np.asarray(step_px, dtype=np.float64).reshape(-1), (n,)) / fine
+    radius = np.broadcast_to(np.asarray(radius_px, dtype=np.float64).reshape(-1), (n,))
+    rel = (np.asarray(target_px, dtype=np.float64)[None] - starts) / unit[:, None]  # the target, in fine moves
+    span = np.arange(-2 * fine - 1, 2 * fine + 2)  # lattice offsets around the target, wide enough for the radius
+    base = np.round(rel)
+    ux = base[:, 0, None, None] + span[None, :, None]  # [N, S, 1]
+    uy = base[:, 1, None, None] + span[None, None, :]  # [N, 1, S]
+
+    def moves(u):
+        a = np.abs(u)
+        q = a // fine
+        return np.minimum(q + a - q * fine, q + 1 + (q + 1) * fine - a)
+
+    total = moves(ux) + moves(uy)  # [N, S, S]
+    total = np.where(total == 0, 2, total)  # back at the start: one move out and one back
+    dist = np.hypot(ux - rel[:, 0, None, None], uy - rel[:, 1, None, None]) * unit[:, None, None]
+    ok = dist < radius[:, None, None]
+    best = np.where(ok, total, np.inf).reshape(n, -1).min(1)
+    return np.where(np.isfinite(best), best, -1).astype(np.int64)
+
+
 @torch.no_grad()
 def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = None, batch: int | None = None,
              count_activity: bool = True, view_cm: float | None = None) -> dict:
@@ -53,9 +87,13 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             which for the varying scenario draws a view per episode.
 
     Returns a dict with ``success_rate``, ``mean_error_cm``, ``median_error_cm``,
-    ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``synops_per_decision``,
+    ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``mean_fewest_steps`` (the fewest
+    moves that end each episode in success, :func:`fewest_steps`), ``mean_excess_steps`` and
+    ``optimal_path_rate`` (steps beyond the fewest, and the share of shortest paths, over the
+    centred starts), ``synops_per_decision``,
     ``ann_macs_per_decision``, ``event_rate``, ``layers`` (per-layer event rates and synops),
-    and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``).
+    and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``,
+    ``fewest_steps``).
     """
     from .agent import make_train_env, run_scenario
 
@@ -108,6 +146,12 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     # With the fine action set the lattice is the fine step's (it divides the coarse one).
     step_px = scene.cm_to_px(scenario.fine_step_cm or scenario.step_cm) * views / scenario.view_cm
     limit = lattice_limit_cm(starts, scene.target_px, step_px[:, None], scene.px_per_cm)
+    # Path optimality: steps taken against the fewest that end the episode in success.
+    coarse_px = scene.cm_to_px(scenario.step_cm) * views / scenario.view_cm
+    fine = int(round(scenario.step_cm / scenario.fine_step_cm)) if scenario.fine_step_cm else 1
+    radius_px = scene.cm_to_px(scenario.success_radius_cm) * views / scenario.view_cm
+    fewest = fewest_steps(starts, scene.target_px, coarse_px, radius_px, fine)
+    excess = (steps - fewest)[success]
     result = {
         "success_rate": float(success.mean()),
         "mean_error_cm": float(error_cm.mean()),
@@ -115,10 +159,14 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         "lattice_limit_cm": float(limit.mean()),
         "n_starts": int(n),
         "mean_steps": float(steps.mean()),
+        "mean_fewest_steps": float(fewest.mean()),
+        # Over the centred starts (a failed episode has no optimal length to compare with).
+        "mean_excess_steps": float(excess.mean()) if excess.size else float("nan"),
+        "optimal_path_rate": float((excess == 0).mean()) if excess.size else float("nan"),
         "scenario": scenario.name,
         "step_cm": scenario.step_cm,
         "per_start": {"start_px": starts, "final_px": final_px, "error_cm": error_cm, "success": success,
-                      "steps": steps, "view_cm": views},
+                      "steps": steps, "fewest_steps": fewest, "view_cm": views},
     }
     result.update(_activity_fields(activity, qnet))
     return result
