@@ -154,12 +154,13 @@ def test_the_relu_variant_has_relu_after_dense1_the_same_keys_and_a_he_init():
 @pytest.mark.parametrize("kind", ["ann", "sigma_delta"])
 def test_quantize_weights_runs_the_8bit_weights_with_straight_through_gradients(kind):
     """quantize_weights=True: no new parameters or buffers; both forwards (sigma-delta and plain) use
-    weights on the export's 8-bit grid (largest |w| at 254/64 after the layer's factor k, even
-    mantissas) and hidden biases on its 1/(64 c) grid; the gradient is that of the quantised net."""
+    weights on the export's 8-bit grid (even mantissas in [-256, 254] after the layer's factor k,
+    the largest 8-bit factor that keeps the value scale c within netx's 24-bit states) and hidden
+    biases on its 1/c grid; the gradient is that of the quantised net."""
     import copy
 
     from armnet_rl.qnet import make_qnet
-    from armnet_rl.sdnn import bias_mantissa
+    from armnet_rl.sdnn import NETX_MAX_VALUE_SCALE, WEIGHT_MAX, bias_value
 
     kw = dict(dense_activation="relu", **({"threshold": 0.5} if kind == "sigma_delta" else {}))
     ref = ArmNet(kind, **kw)
@@ -171,17 +172,22 @@ def test_quantize_weights_runs_the_8bit_weights_with_straight_through_gradients(
     qat.load_state_dict(ref.state_dict())
     params = qat.quantized_parameters()
     with torch.no_grad():
+        c_prev = 255.0
         for name, (k, c) in qat.netx_factors().items():
             w, own = params[name]["weight"].double(), qat.layers[name].synapse.weight.double()
+            full = WEIGHT_MAX / float(own.abs().max())
+            assert float(k) == pytest.approx(min(full, NETX_MAX_VALUE_SCALE / c_prev), rel=1e-12)
+            assert float(c) == pytest.approx(c_prev * float(k), rel=1e-12) and float(c) <= NETX_MAX_VALUE_SCALE * (1 + 1e-12)
+            c_prev = float(c)
             mant = (w * 64 * k).round()
             assert torch.allclose(w * 64 * k, mant, rtol=0, atol=1e-3) and torch.all(mant % 2 == 0)
-            assert mant.abs().max() == 254 and mant.min() >= -256
+            assert mant.abs().max() <= 254 and mant.min() >= -256
             assert (w - own).abs().max() <= 1 / (64 * k) + 1e-7  # nearest on the grid
             b, own_b = params[name]["bias"], qat.layers[name].synapse.bias
             if name == "output":
                 assert b is own_b  # the host adds the Q-values' bias in float
             else:
-                assert torch.equal(b, (bias_mantissa(own_b, c) / (64 * c)).float())
+                assert torch.equal(b, (bias_value(own_b, c) / c).float())
             # The quantised values become a plain net's parameters.
             ref.layers[name].synapse.weight.copy_(params[name]["weight"])
             ref.layers[name].synapse.bias.copy_(params[name]["bias"])

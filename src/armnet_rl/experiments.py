@@ -98,6 +98,12 @@ SUITES: dict[str, list[Row]] = {
             "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
             overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
                        "model.learnable_threshold=true")),
+        # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
+        # netx neurons cannot shift their state, so no motion compensation.
+        Row("robot_netx_l1", "robot_far",
+            "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
+            overrides=("model=sigma_delta_netx", "seq.learner=stored", "loss.synops_weight=0.5",
+                       "model.learnable_threshold=true")),
         # The paper's fixed 5-frame mode with the same recipe: every decision restarts from the zero
         # state with a full first frame, so its best point stays far above a tenth.
         Row("fixed_mc_l1", "paper_far",

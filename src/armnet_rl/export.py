@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from .models import INPUT_SCALE, ArmNet
-from .sdnn import weight_factor, weight_mantissa
+from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
 
 __all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
            "netx_scaling", "NETX_LAYERS", "NETX_MAX_VALUE_SCALE"]
@@ -39,8 +39,8 @@ __all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_n
 NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
 # File weights are ``weight x 64``, even integers in [-256, 254]; biases and thresholds are values
 # (netx shifts them by 12). The input layer works in grey levels: the network's pixel p / 255 times
-# 255 (INPUT_SCALE). The weight rounding rule is armnet_rl.sdnn's, shared with quantize_weights;
-# the factors are netx_scaling's (capped, unlike ArmNet.netx_factors: see export_netx).
+# 255 (INPUT_SCALE). The rounding rules are armnet_rl.sdnn's and the factors ArmNet.netx_factors',
+# shared with quantize_weights, so that a model=sigma_delta_netx net is the file's network.
 
 
 class _FramesToQ(nn.Module):
@@ -114,11 +114,6 @@ def _threshold(delta) -> float:
     return max(float(th), 0.0)  # a learnable threshold acts clamped at 0
 
 
-#: The largest value scale ``c_l`` of any layer (see :func:`netx_scaling`): netx keeps a state as
-#: ``value x 2**12`` (its spike_exp 6 + state_exp 6), so a 24-bit state (Loihi 2; Lava's fixed-point
-#: conv clamps its dendritic sums to 24 bits) holds values up to 2**11 = 2048. At ``c = 256`` a
-#: pre-activation of 8 model units (3 on a trained ArmNet) still fits. Overridable per export.
-NETX_MAX_VALUE_SCALE = 256.0
 #: netx's fixed-point units (lava-nc 0.10 / lava-dl 0.6): weights ``w x 64``; biases and thresholds
 #: (``vThMant``) in value units, shifted left by ``spike_exp + state_exp = 12`` into state units.
 NETX_WEIGHT_UNIT = 64
@@ -127,25 +122,18 @@ NETX_BIAS_LIMIT = 1 << 19  # bias x 4096 must fit Lava's int32 bias
 
 
 def netx_scaling(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> dict[str, dict[str, float]]:
-    """The positive factors of the netx export, per layer (float64).
+    """The positive factors of the netx export, per layer (float64): ``ArmNet.netx_factors`` as floats.
 
     Returns ``{"input": {"value_scale": 255.0}, "conv1": {"weight_factor": k, "value_scale": c},
     ..., "output": {...}}``: layer ``l``'s weights are multiplied by ``k_l`` and every value of that
-    layer (sigma, activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``, with
-    ``c_input = 255`` (the input works in grey levels). ``k_l`` is the largest factor that keeps
-    the layer's largest |weight| inside the 8-bit range (``(254/64) / max|W_l|``) *and*
-    ``c_l <= max_value_scale``: netx has no per-layer weight exponent, so every factor above 1
-    multiplies the values of all later layers, and full-range factors (about 5 to 25 per layer)
-    made the states 41 bits wide, past Lava's int32 and Loihi 2's 24-bit states. At the default
-    (256) ``k_conv1 = 256/255`` and the later factors are 1 unless a layer's weights exceed the
-    8-bit range. ``value_scale`` of the output is the factor of the Q-values.
+    layer (sigma, activation, events, threshold, bias) by ``c_l = c_{l-1} * k_l``; see
+    :meth:`~armnet_rl.models.ArmNet.netx_factors` for the rule (the largest 8-bit factor with
+    ``c_l <= max_value_scale``, so that the states fit 24 bits). ``value_scale`` of the output is
+    the factor of the Q-values.
     """
     scales = {"input": {"value_scale": INPUT_SCALE}}
-    c = INPUT_SCALE
-    for name in ("conv1", "conv2", "conv3", "dense1", "output"):
-        k = min(float(weight_factor(net.layers[name].synapse.weight)), max_value_scale / c)
-        c = c * k
-        scales[name] = {"weight_factor": k, "value_scale": c}
+    for name, (k, c) in net.netx_factors(max_value_scale).items():
+        scales[name] = {"weight_factor": float(k), "value_scale": float(c)}
     return scales
 
 
@@ -156,7 +144,7 @@ def _mantissa(weight: torch.Tensor, k: float) -> np.ndarray:
 
 def _bias_value(bias: torch.Tensor, c: float) -> np.ndarray:
     """The file's hidden biases: ``c x bias`` rounded to the nearest integer (netx's value units), float64."""
-    return np.round(bias.detach().double().cpu().numpy() * c)
+    return bias_value(bias, c).cpu().numpy()
 
 
 def netx_reference(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> ArmNet:
@@ -166,9 +154,8 @@ def netx_reference(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -
     each hidden bias ``round(c_l b) / c_l``; the Q-values' bias stays as it is (the host adds it).
     Thresholds stay as they are. This is the network the file computes, up to the fixed-point
     rounding of events and thresholds, so it can be evaluated (``evaluate``, the robot protocol)
-    to see what the file's weights cost. Fake-quantisation is switched off in the copy: a
-    ``model=sigma_delta_netx`` net was trained on ``ArmNet.netx_factors``' full-range grid, which
-    is finer than the file's bounded one (see :func:`netx_scaling`).
+    to see what the file's weights cost a net trained in float (a ``model=sigma_delta_netx`` net
+    already runs them: its copy computes the same). Fake-quantisation is switched off in the copy.
     """
     _check_netx(net)
     import copy
@@ -244,11 +231,11 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float = NETX_MAX
     uses more of the range multiplies every later state. ``max_value_scale`` caps ``c_l``: the
     default keeps the values near grey levels and the states of a trained ArmNet within 24 bits,
     at the cost of coarse weights (a step of 1/32 in model units: dense1's weights, std about
-    0.04, get a few levels). A ``model=sigma_delta_netx`` net is trained on the finer full-range
-    grid of ``ArmNet.netx_factors``, so the file is not bit for bit that net; the chip could run
-    that grid only with per-layer weight exponents (Loihi 2 has them; netx 0.6 does not write
-    them and Lava's fixed-point conv ignores them). :func:`netx_reference` gives the PyTorch
-    network with the file's weights.
+    0.04, get a few levels). A ``model=sigma_delta_netx`` net is trained on this same grid
+    (``ArmNet.netx_factors`` is the one rule), so the file holds its weights. A finer grid needs
+    per-layer weight exponents (Loihi 2 has them; netx 0.6 does not write them and Lava's
+    fixed-point conv ignores them). :func:`netx_reference` gives the PyTorch network with the
+    file's weights, for a net trained in float.
     """
     _check_netx(net)
     import h5py

@@ -36,7 +36,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
-                   bias_mantissa, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
+                   NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
 
 KINDS = ("ann", "sigma_delta")
 DENSE_ACTIVATIONS = ("tanh", "relu")
@@ -184,16 +184,22 @@ class ArmNet(nn.Module):
             nn.init.zeros_(synapse.bias)
 
     # ----- 8-bit weights ------------------------------------------------------------------
-    def netx_factors(self) -> dict[str, tuple[Tensor, Tensor]]:
+    def netx_factors(self, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> dict[str, tuple[Tensor, Tensor]]:
         """The netx export's positive factors ``{layer: (k, c)}``, float64 0-dim tensors, no grad.
 
-        ``k_l = (254/64) / max|W_l|`` scales layer l's weights to the 8-bit range and
-        ``c_l = c_{l-1} k_l`` (``c_input = 255``) its values (bias, threshold, states). The one
-        rule behind both :func:`armnet_rl.export.export_netx` and ``quantize_weights``.
+        Layer l's weights are multiplied by ``k_l`` and its values (bias, threshold, states) by
+        ``c_l = c_{l-1} k_l`` (``c_input = 255``: the input works in grey levels). ``k_l`` is the
+        largest factor that keeps the layer's largest |weight| in the 8-bit range,
+        ``(254/64) / max|W_l|``, *and* ``c_l <= max_value_scale``: netx has no per-layer weight
+        exponent, so every factor above 1 multiplies the values of all later layers, and
+        full-range factors made the states 41 bits wide (Lava wraps at 24 and 32). At the default
+        (256) ``k_conv1 = 256/255`` and the later factors are 1 unless a layer's weights exceed the
+        8-bit range. The one rule behind both :func:`armnet_rl.export.export_netx` and
+        ``quantize_weights``, so that the file holds the trained network's weights.
         """
-        factors, c = {}, INPUT_SCALE
+        factors, c = {}, torch.tensor(INPUT_SCALE, dtype=torch.float64)
         for name in SYNAPSES:
-            k = weight_factor(self.layers[name].synapse.weight)
+            k = torch.minimum(weight_factor(self.layers[name].synapse.weight), max_value_scale / c)
             c = c * k
             factors[name] = (k, c)
         return factors
@@ -201,15 +207,16 @@ class ArmNet(nn.Module):
     def quantized_parameters(self) -> dict[str, dict[str, Tensor]]:
         """``{layer: {"weight": w, "bias": b}}``: the values the netx file holds, in this net's units.
 
-        ``w = mantissa / (64 k)`` with the file's 8-bit mantissa, ``b = round(64 c b) / (64 c)`` for
-        the hidden layers (the file's int32 bias; the Q-values' bias stays float, as the file
-        keeps it for the host). Straight-through: the gradient reaches the float parameters as is.
+        ``w = mantissa / (64 k)`` with the file's 8-bit mantissa, ``b = round(c b) / c`` for the
+        hidden layers (the file's bias in netx's value units; the Q-values' bias stays float, as
+        the file keeps it for the host). Straight-through: the gradient reaches the float
+        parameters as is.
         """
         out = {}
         for name, (k, c) in self.netx_factors().items():
             syn = self.layers[name].synapse
             w = fake_quantize(syn.weight, weight_mantissa(syn.weight, k), WEIGHT_MANT * k)
-            b = syn.bias if name == "output" else fake_quantize(syn.bias, bias_mantissa(syn.bias, c), WEIGHT_MANT * c)
+            b = syn.bias if name == "output" else fake_quantize(syn.bias, bias_value(syn.bias, c), c)
             out[name] = {"weight": w, "bias": b}
         return out
 

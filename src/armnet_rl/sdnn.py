@@ -31,7 +31,7 @@ a sigma-delta layer back-propagates like its plain counterpart. A learnable thre
 surrogate ``scale_grad * exp(-(|d| - threshold) / tau_grad)`` in place of the Dirac delta of
 ``d * H(|d| - threshold)``, for the units that fired.
 
-8-bit weights (``weight_factor``, ``weight_mantissa``, ``bias_mantissa``, ``fake_quantize``): the
+8-bit weights (``weight_factor``, ``weight_mantissa``, ``bias_value``, ``fake_quantize``): the
 one rule by which the netx export stores a layer's weights and bias and by which
 ``ArmNet(quantize_weights=True)`` fake-quantises them in its forward pass (slayer's
 ``pre_hook_fx``), with a straight-through gradient, so that the trained net is the exported one.
@@ -66,7 +66,8 @@ __all__ = [
     "SigmaDelta",
     "WEIGHT_MANT",
     "WEIGHT_MAX",
-    "bias_mantissa",
+    "NETX_MAX_VALUE_SCALE",
+    "bias_value",
     "fake_quantize",
     "weight_factor",
     "weight_mantissa",
@@ -426,9 +427,16 @@ def weight_mantissa(weight: Tensor, k: Tensor | float) -> Tensor:
     return (2 * torch.round(weight.detach().double() * k * WEIGHT_MANT / 2)).clamp(-256, 254)
 
 
-def bias_mantissa(bias: Tensor, c: Tensor | float) -> Tensor:
-    """The stored bias: ``c x bias x 64`` rounded to the nearest integer (float64, no grad)."""
-    return torch.round(bias.detach().double() * c * WEIGHT_MANT)
+#: The largest value scale ``c_l`` of any layer in the netx file: netx keeps a state as
+#: ``value x 2**12`` (its spike_exp 6 + state_exp 6), so a 24-bit state (Loihi 2; Lava's fixed-point
+#: conv clamps its dendritic sums to 24 bits) holds values up to 2**11 = 2048. At ``c = 256`` a
+#: pre-activation of 8 model units (3 on a trained ArmNet) still fits.
+NETX_MAX_VALUE_SCALE = 256.0
+
+
+def bias_value(bias: Tensor, c: Tensor | float) -> Tensor:
+    """The stored bias: ``c x bias`` rounded to the nearest integer, netx's value units (float64, no grad)."""
+    return torch.round(bias.detach().double() * c)
 
 
 def fake_quantize(value: Tensor, mantissa: Tensor, unit: Tensor | float) -> Tensor:
