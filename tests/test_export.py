@@ -249,13 +249,12 @@ def test_the_files_weights_change_few_more_actions_than_camera_noise(trained, tm
 
 
 def test_a_quantisation_aware_net_is_what_the_file_computes(trained_qat, trained, tmp_path):
-    """The model=sigma_delta_netx way: a net trained with its weights fake-quantised on
-    ``ArmNet.netx_factors``' full-range 8-bit grid. The Lava-runnable file caps the value scales
-    (netx has no weight exponents, and the full-range factors need 41-bit states), so its weights
-    are coarser than that grid and the file is no longer bit for bit the trained model: the
-    simulator takes the PyTorch model's action on about 86% of the steps (measured; 99% with
-    the earlier full-range file). QAT still learns the policy, the file holds exactly
-    ``netx_reference``'s weights, and the simulator takes that network's action on >= 99%."""
+    """The model=sigma_delta_netx way: a net trained with its weights fake-quantised on the
+    file's own grid (``ArmNet.netx_factors``, the export's one rule: 8-bit weights with the value
+    scale capped so that the states fit 24 bits). The simulator runs its file and takes the
+    action of the PyTorch model itself (its ordinary forward, fake-quantisation on) on >= 99% of
+    the steps (measured: 100%; 86% while the QAT grid was finer than the file's); the same
+    weights run in float agree on far fewer (measured: 89%)."""
     net, episodes, successes = trained_qat
     assert net.quantize_weights
     path = export_netx(net, tmp_path / "armnet.h5")
@@ -270,19 +269,21 @@ def test_a_quantisation_aware_net_is_what_the_file_computes(trained_qat, trained
     print(f"\nQAT: simulator vs the PyTorch model: {len(q_sim)} steps, same action {same:.2%} (vs its float weights: "
           f"{same_float:.2%}), |dQ| max {diff.max():.2e} median {np.median(diff):.2e}, state {sim.peak_state_bits} bits; "
           f"centred {successes}/40 (trained in float: {trained[2]}/40)")
-    assert len(q_sim) >= 200 and same >= 0.8
+    assert len(q_sim) >= 200 and same >= 0.99 and same > same_float
     assert successes >= 30  # fake-quantised training still learns the policy
-    ref = netx_reference(net)
+    # The forward pass uses exactly the file's weights and biases (one rule, not two that agree
+    # nearly), and netx_reference (those values put into a plain copy) holds the same values.
+    params, ref = net.quantized_parameters(), netx_reference(net)
     assert not ref.quantize_weights
     with h5py.File(path, "r") as f:
         for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
             g = f["layer"][str(i)]
             k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
             w = torch.from_numpy(g["weight"][()].astype(np.float64) / (64 * k)).float()
-            assert torch.equal(ref.layers[name].synapse.weight, w), name
+            assert torch.equal(params[name]["weight"], w) and torch.equal(ref.layers[name].synapse.weight, w), name
             if name != "output":
-                assert torch.equal(ref.layers[name].synapse.bias, torch.from_numpy(g["bias"][()] / c).float()), name
-    assert (q_sim.argmax(1) == _torch_q(ref, episodes).argmax(1)).mean() >= 0.99
+                b = torch.from_numpy(g["bias"][()] / c).float()
+                assert torch.equal(params[name]["bias"], b) and torch.equal(ref.layers[name].synapse.bias, b), name
 
 
 def test_lava_clock_gives_the_per_frame_q_values_a_delay_later(tmp_path):

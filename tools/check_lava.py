@@ -207,8 +207,8 @@ def main(argv=None) -> int:
         "for_the_chip": [
             "the output's bias (armnet_host_bias, scaled Q units) is added on the host: netx's sigma output has none",
             f"states need {bits} bits of Loihi 2's {LOIHI2_STATE_BITS} with the value scale capped at "
-            f"{max_value_scale:g}; the full-range 8-bit factors the QAT grid uses (ArmNet.netx_factors) need ~41 bits "
-            "and would need per-layer weight exponents, which netx 0.6 does not write and Lava's fixed-point conv ignores",
+            f"{max_value_scale:g}; full-range 8-bit factors per layer would need ~41 bits, and finer weights "
+            "per-layer weight exponents, which netx 0.6 does not write and Lava's fixed-point conv ignores",
             "feed the frame's grey levels (integers, [W, H, C]) to the input neuron; Lava's SDNN neurons have no reset: "
             "the host zeroes the states (here: Var.set) at each new approach",
             f"a frame's Q-values leave the chip {delay} time steps after it enters (one per synapse layer)",
