@@ -1,6 +1,8 @@
 """A short real run on a small, easy scene learns: far better than a random policy."""
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import torch
@@ -36,6 +38,15 @@ def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
     random_policy = TensorDictSequential(p.actor, EGreedyModule(OneHot(4), eps_init=1.0, eps_end=1.0))
     starts = select_starts(grid_starts(p.scene, scenario_from("far", max_steps=20)), 200)
     torch.manual_seed(0)
-    random = evaluate(cfg, random_policy, p.qnet, p.scene, starts)["success_rate"]
+    res = evaluate(cfg, random_policy, p.qnet, p.scene, starts)
+    random = res["success_rate"]
     assert random < 0.3
     assert trained >= 0.4 and trained >= 2 * random, (trained, random)
+    # No episode beats the fewest moves to success (the env and fewest_steps agree on the game),
+    # and a random walk takes longer than that.
+    per = res["per_start"]
+    ok = per["success"]
+    assert ok.any() and (per["steps"][ok] >= per["fewest_steps"][ok]).all()
+    assert res["mean_excess_steps"] > 0 and 0 <= res["optimal_path_rate"] < 1
+    ev = json.loads((tmp_path / "run" / "eval.json").read_text())
+    assert 0 <= ev["mean_excess_steps"] < res["mean_excess_steps"] and ev["mean_fewest_steps"] >= 1
