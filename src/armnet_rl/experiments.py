@@ -100,6 +100,8 @@ SUITES: dict[str, list[Row]] = {
                        "model.learnable_threshold=true")),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
         # netx neurons cannot shift their state, so no motion compensation.
+        Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
+            overrides=("model=sigma_delta_netx", "seq.learner=stored")),
         Row("robot_netx_l1", "robot_far",
             "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
             overrides=("model=sigma_delta_netx", "seq.learner=stored", "loss.synops_weight=0.5",
