@@ -111,7 +111,7 @@ def _check_netx(net: ArmNet) -> None:
 
 def _threshold(delta) -> float:
     th = delta.threshold
-    return max(float(th), 0.0)  # a learnable threshold acts clamped at 0
+    return max(float(th.detach()) if isinstance(th, torch.Tensor) else float(th), 0.0)  # a learnable threshold acts clamped at 0
 
 
 #: netx's fixed-point units (lava-nc 0.10 / lava-dl 0.6): weights ``w x 64``; biases and thresholds
