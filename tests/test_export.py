@@ -425,3 +425,26 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     assert rep["resets"] > rep["episodes"]  # episodes outlast max_len: the mid-episode resets are checked too
     best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)
     assert rep["selected"]["frames"] == best["frames"]  # the weights evaluate.py reports on
+
+
+def test_the_value_scale_is_the_nets_own_for_the_file_and_for_qat(tmp_path):
+    """``netx_value_scale`` (``model.netx_value_scale``) caps the file's value scales and sets the QAT
+    grid alike: the file written without an explicit scale holds the QAT forward's weights and biases."""
+    torch.manual_seed(0)
+    net = ArmNet("sigma_delta", dense_activation="relu", quantize_weights=True, netx_value_scale=64.0)
+    with torch.no_grad():
+        for name in SYNAPSES:
+            net.layers[name].synapse.bias.normal_(0, 0.1)
+    path = export_netx(net, tmp_path / "armnet.h5")
+    params = net.quantized_parameters()
+    with h5py.File(path, "r") as f:
+        assert f.attrs["armnet_max_value_scale"] == 64.0
+        for i, name in zip((1, 2, 3, 5, 6), SYNAPSES):
+            g = f["layer"][str(i)]
+            k, c = g.attrs["armnet_weight_factor"], g.attrs["armnet_value_scale"]
+            assert c <= 64.0 * (1 + 1e-12)
+            assert torch.equal(params[name]["weight"], torch.from_numpy(g["weight"][()].astype(np.float64) / (64 * k)).float())
+            if name != "output":
+                assert torch.equal(params[name]["bias"], torch.from_numpy(g["bias"][()] / c).float())
+    with pytest.raises(ValueError, match="netx_value_scale"):
+        ArmNet("sigma_delta", netx_value_scale=0)

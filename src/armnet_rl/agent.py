@@ -190,7 +190,7 @@ def make_run_qnet(cfg, seq: str, n_actions: int):
         m.kind, seq, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size, n_actions=n_actions,
         threshold=m.threshold, input_threshold=input_threshold(cfg), learnable_threshold=m.learnable_threshold,
         scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
-        dense_activation=m.dense_activation, quantize_weights=m.quantize_weights,
+        dense_activation=m.dense_activation, quantize_weights=m.quantize_weights, netx_value_scale=m.netx_value_scale,
         motion_compensation=m.motion_compensation, move_px=move_px(cfg) if m.motion_compensation else 4,
     )
 

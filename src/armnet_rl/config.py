@@ -76,6 +76,10 @@ class ModelConfig:
     # Fake-quantise every weight (and bias) in the forward pass as the netx export stores it (8 bits),
     # straight-through gradient: the trained net is the deployed one (conf/model/sigma_delta_netx.yaml).
     quantize_weights: bool = False
+    # The netx file's largest value scale (armnet_rl.models.ArmNet.netx_factors): a state is
+    # value x scale x 4096 in 24 bits, so the largest pre-activation (model units) must stay below
+    # 2048 / scale. Also the QAT grid (conv1's weights step by 255 / (64 x scale), biases by 1 / scale).
+    netx_value_scale: float = 256.0
     # Ego-motion compensation (beyond the paper): shift each conv layer's delta reference by the
     # camera's move before the next frame, so that only the revealed strip sends events
     # (armnet_rl.models). Assumes the camera moves by the commanded whole number of pixels.
@@ -240,6 +244,7 @@ def validate(cfg: DictConfig | Config) -> None:
     for name in ("optim.lr", "optim.max_grad_norm"):
         _positive(_get(c, name), name)
     _positive(c.model.threshold, "model.threshold", allow_zero=True)
+    _positive(c.model.netx_value_scale, "model.netx_value_scale")
     _positive(c.model.input_threshold, "model.input_threshold", allow_zero=True)
     if c.model.input_levels is not None:
         _positive(c.model.input_levels, "model.input_levels", allow_zero=True)

@@ -106,6 +106,12 @@ SUITES: dict[str, list[Row]] = {
             "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
             overrides=("model=sigma_delta_netx", "seq.learner=stored", "loss.synops_weight=0.5",
                        "model.learnable_threshold=true")),
+        # The same with a value scale of 64 for the file and QAT: 4x the headroom of 256, whose
+        # states overflowed 24 bits on robot_netx_l1 (conv2's pre-activations reach 10.9).
+        Row("robot_netx_l1_v64", "robot_far",
+            "far, robot mode (stored state), netx variant (QAT, value scale 64), synops loss 0.5, learnt thresholds",
+            overrides=("model=sigma_delta_netx", "model.netx_value_scale=64", "seq.learner=stored",
+                       "loss.synops_weight=0.5", "model.learnable_threshold=true")),
         # The paper's fixed 5-frame mode with the same recipe: every decision restarts from the zero
         # state with a full first frame, so its best point stays far above a tenth.
         Row("fixed_mc_l1", "paper_far",

@@ -121,7 +121,7 @@ NETX_VALUE_SHIFT = 12
 NETX_BIAS_LIMIT = 1 << 19  # bias x 4096 must fit Lava's int32 bias
 
 
-def netx_scaling(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> dict[str, dict[str, float]]:
+def netx_scaling(net: ArmNet, max_value_scale: float | None = None) -> dict[str, dict[str, float]]:
     """The positive factors of the netx export, per layer (float64): ``ArmNet.netx_factors`` as floats.
 
     Returns ``{"input": {"value_scale": 255.0}, "conv1": {"weight_factor": k, "value_scale": c},
@@ -147,7 +147,7 @@ def _bias_value(bias: torch.Tensor, c: float) -> np.ndarray:
     return bias_value(bias, c).cpu().numpy()
 
 
-def netx_reference(net: ArmNet, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> ArmNet:
+def netx_reference(net: ArmNet, max_value_scale: float | None = None) -> ArmNet:
     """A copy of ``net`` whose weights and biases are the netx file's, in ``net``'s own units.
 
     Each weight becomes ``mantissa / 64 / k_l`` (the 8-bit value the file holds, scaled back),
@@ -179,7 +179,7 @@ def _bytes(g, name: str, value: str) -> None:
     g.create_dataset(name, (1,), "S10", [value.encode("ascii")])
 
 
-def export_netx(net: ArmNet, path: str | Path, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> Path:
+def export_netx(net: ArmNet, path: str | Path, max_value_scale: float | None = None) -> Path:
     """Write a trained sigma-delta ArmNet with ReLU after dense 100 as a Lava-DL netx HDF5 file.
 
     Refuses (one-line ``ValueError``) an ANN (``kind="ann"``) and the paper's TanH variant: netx's
@@ -228,9 +228,11 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float = NETX_MAX
     **Precision against range.** netx has no weight exponent a file could set (it derives one
     for dense layers from the integers themselves, which changes nothing), so the 8-bit weights
     have 6 fractional bits in the units of their layer's values, and a factor ``k_l > 1`` that
-    uses more of the range multiplies every later state. ``max_value_scale`` caps ``c_l``: the
-    default keeps the values near grey levels and the states of a trained ArmNet within 24 bits,
-    at the cost of coarse weights (a step of 1/32 in model units: dense1's weights, std about
+    uses more of the range multiplies every later state. ``max_value_scale`` (default: the net's
+    ``netx_value_scale``, ``model.netx_value_scale``, which QAT trains with) caps ``c_l``: the
+    default (256) keeps the values near grey levels and a briefly trained ArmNet's states within
+    24 bits (a 40k-frame robot-mode run needed 27: lower the scale for such a net, and train it
+    with the same one), at the cost of coarse weights (a step of 1/32 in model units: dense1's weights, std about
     0.04, get a few levels). A ``model=sigma_delta_netx`` net is trained on this same grid
     (``ArmNet.netx_factors`` is the one rule), so the file holds its weights. A finer grid needs
     per-layer weight exponents (Loihi 2 has them; netx 0.6 does not write them and Lava's
@@ -241,6 +243,7 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float = NETX_MAX
     import h5py
 
     path = Path(path)
+    max_value_scale = net.netx_value_scale if max_value_scale is None else max_value_scale
     scales = netx_scaling(net, max_value_scale)
     in_shape = (net.in_channels, net.image_size, net.image_size)
     th_in = _threshold(net.layers["input"].delta)

@@ -72,6 +72,8 @@ class ArmNet(nn.Module):
             :meth:`quantized_parameters`), with a straight-through gradient to the float
             parameters, which stay the ones trained and saved. The ``state_dict`` is unchanged.
             With ``dense_activation="relu"`` the exported file then computes this network.
+        netx_value_scale: the netx file's largest value scale (:meth:`netx_factors`), which the
+            export and ``quantize_weights`` share: lower it when the states overflow 24 bits.
 
     ``forward(frames, state=None, reset=None, *, counter=None) -> (q, new_state)``:
 
@@ -103,6 +105,7 @@ class ArmNet(nn.Module):
         tau_grad: float = 1.0,
         dense_activation: str = "tanh",
         quantize_weights: bool = False,
+        netx_value_scale: float = NETX_MAX_VALUE_SCALE,
         motion_compensation: bool = False,
         move_px: int = 4,
     ):
@@ -128,6 +131,9 @@ class ArmNet(nn.Module):
         self.threshold = float(threshold)
         self.dense_activation = dense_activation
         self.quantize_weights = bool(quantize_weights)
+        if not (isinstance(netx_value_scale, (int, float)) and math.isfinite(netx_value_scale) and netx_value_scale > 0):
+            raise ValueError(f"netx_value_scale must be a finite number > 0, got {netx_value_scale!r}")
+        self.netx_value_scale = float(netx_value_scale)
         self.motion_compensation = bool(motion_compensation)
         self.move_px = int(move_px)
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
@@ -184,7 +190,7 @@ class ArmNet(nn.Module):
             nn.init.zeros_(synapse.bias)
 
     # ----- 8-bit weights ------------------------------------------------------------------
-    def netx_factors(self, max_value_scale: float = NETX_MAX_VALUE_SCALE) -> dict[str, tuple[Tensor, Tensor]]:
+    def netx_factors(self, max_value_scale: float | None = None) -> dict[str, tuple[Tensor, Tensor]]:
         """The netx export's positive factors ``{layer: (k, c)}``, float64 0-dim tensors, no grad.
 
         Layer l's weights are multiplied by ``k_l`` and its values (bias, threshold, states) by
@@ -196,7 +202,10 @@ class ArmNet(nn.Module):
         (256) ``k_conv1 = 256/255`` and the later factors are 1 unless a layer's weights exceed the
         8-bit range. The one rule behind both :func:`armnet_rl.export.export_netx` and
         ``quantize_weights``, so that the file holds the trained network's weights.
+        ``max_value_scale``: None for the network's own ``netx_value_scale``.
         """
+        if max_value_scale is None:
+            max_value_scale = self.netx_value_scale
         factors, c = {}, torch.tensor(INPUT_SCALE, dtype=torch.float64)
         for name in SYNAPSES:
             k = torch.minimum(weight_factor(self.layers[name].synapse.weight), max_value_scale / c)

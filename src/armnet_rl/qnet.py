@@ -60,7 +60,7 @@ from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import recurrent_mode
 
 from .models import KINDS, ArmNet
-from .sdnn import NO_MOVE, ActivityCounter, EventCost
+from .sdnn import NETX_MAX_VALUE_SCALE, NO_MOVE, ActivityCounter, EventCost
 
 SEQS = ("fixed", "variable")
 MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)
@@ -312,6 +312,7 @@ def make_qnet(
     observation_key: str = "observation",
     dense_activation: str = "tanh",
     quantize_weights: bool = False,
+    netx_value_scale: float = NETX_MAX_VALUE_SCALE,
     motion_compensation: bool = False,
     move_px: int = 4,
 ) -> FrameQNet | SigmaDeltaQNet:
@@ -323,7 +324,7 @@ def make_qnet(
             ANN uses the newest frame) or ``"variable"`` (observation ``[*B, C, H, W]``; the
             sigma-delta network carries its state in the TensorDict).
         in_channels, image_size, n_actions, threshold, input_threshold, learnable_threshold,
-            scale_grad, tau_grad, dense_activation, quantize_weights, motion_compensation, move_px:
+            scale_grad, tau_grad, dense_activation, quantize_weights, netx_value_scale, motion_compensation, move_px:
             see ``ArmNet`` (the threshold and motion arguments are ignored for the ANN; ``dense_activation`` and ``quantize_weights`` apply to both kinds).
         max_len: variable sigma-delta mode only: reset the state after this many frames
             (``None``: only at ``is_init``).
@@ -339,7 +340,7 @@ def make_qnet(
     sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad,
                    motion_compensation=motion_compensation, move_px=move_px)
     net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,
-                 quantize_weights=quantize_weights,
+                 quantize_weights=quantize_weights, netx_value_scale=netx_value_scale,
                  **(sd_args if kind == "sigma_delta" else {}))
     if kind == "sigma_delta" and seq == "variable":
         return SigmaDeltaQNet(net, max_len=max_len, observation_key=observation_key)

@@ -28,7 +28,7 @@ def parse_args(argv: list[str]) -> tuple[Path, list[str]]:
             dotlist.append(f"{target}={value}")
         elif key == "model":
             raise ConfigError("model= cannot change: a run is evaluated with the model kind it was trained as")
-        elif key in ("model.kind", "model.dense_activation", "model.quantize_weights"):
+        elif key in ("model.kind", "model.dense_activation", "model.quantize_weights", "model.netx_value_scale"):
             # The weights were trained for one kind and activation; another would load them silently.
             raise ConfigError(f"{key}= cannot change: a run is evaluated with the model it was trained as")
         else:
