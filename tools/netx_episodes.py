@@ -88,7 +88,9 @@ def record(run: Path, episodes: int) -> dict:
         "frames": frames, "resets": resets, "q_torch": np.stack(q_torch), "q_step": np.stack(q_step),
         "tick_frame": np.array(tick_frame), "tick_reset": np.array(tick_reset), "frame_tick": np.array(frame_tick),
         "sigma_tick": np.stack(sigma), "events_tick": np.array(events), "delay": sim.delay,
-        "episodes": info["episodes"], "centred": centred, "scenario": info["scenario"], "max_len": info["max_len"],
+        "episodes": info["episodes"], "centred": centred, "scenario": info["scenario"],
+        # -1: seq.max_len=null (seq=robot, never reset inside an episode); None would need pickling.
+        "max_len": -1 if info["max_len"] is None else info["max_len"],
         "step_peak_state_bits": per_frame.peak_state_bits, "step_overflows": per_frame.overflows,
         "tick_peak_state_bits": sim.peak_state_bits, "tick_overflows": sim.overflows,
     }
