@@ -74,7 +74,7 @@ class _ConvTables:
         c_out, c_in, k, _ = weight.shape
         H, W = in_hw
         Ho, Wo = (H - k) // stride + 1, (W - k) // stride + 1
-        self.in_hw, self.out_hw, self.c_in, self.c_out, self.n_out = (H, W), (Ho, Wo), c_in, c_out, Ho * Wo
+        self.out_hw, self.c_in, self.c_out, self.n_out = (Ho, Wo), c_in, c_out, Ho * Wo
         y, x = np.divmod(np.arange(H * W), W)
         targets = np.full((k * k, H * W), Ho * Wo, dtype=np.int64)
         for ky in range(k):

@@ -52,6 +52,10 @@ class Row:
 
 
 SEEDS = (0, 1, 2)
+# The sparsity suite's building blocks: the exact (stored-state) learner with motion compensation,
+# and the chosen sparsity recipe (synops loss 0.5 with learnt thresholds).
+_STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
+_L1 = ("loss.synops_weight=0.5", "model.learnable_threshold=true")
 SUITES: dict[str, list[Row]] = {
     "paper": [
         Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
@@ -84,39 +88,34 @@ SUITES: dict[str, list[Row]] = {
             overrides=("seq.learner=window", "model.motion_compensation=true")),
         # The exact learner: the policy's state stored with each transition (seq.learner=stored).
         Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
-            overrides=("seq.learner=stored", "model.motion_compensation=true")),
+            overrides=_STORED_MC),
         Row("robot_mc_stored_l1", "robot_far",
             "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds", SEEDS,
-            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
-                       "model.learnable_threshold=true")),
+            overrides=_STORED_MC + _L1),
         Row("robot_mc_stored_l2", "robot_far",
             "far, robot mode (stored state), motion-compensated, synops loss 2, learnt thresholds",
-            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=2.0",
-                       "model.learnable_threshold=true")),
+            overrides=_STORED_MC + ("loss.synops_weight=2.0", "model.learnable_threshold=true")),
         # The chosen recipe (robot_mc_stored_l1) unchanged in the close view (20 cm, 4992 starts).
         Row("close_robot_mc_stored_l1", "robot_close",
             "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
-            overrides=("seq.learner=stored", "model.motion_compensation=true", "loss.synops_weight=0.5",
-                       "model.learnable_threshold=true")),
+            overrides=_STORED_MC + _L1),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
         # netx neurons cannot shift their state, so no motion compensation.
         Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
             overrides=("model=sigma_delta_netx", "seq.learner=stored")),
         Row("robot_netx_l1", "robot_far",
             "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
-            overrides=("model=sigma_delta_netx", "seq.learner=stored", "loss.synops_weight=0.5",
-                       "model.learnable_threshold=true")),
+            overrides=("model=sigma_delta_netx", "seq.learner=stored") + _L1),
         # The same with a value scale of 64 for the file and QAT: 4x the headroom of 256, whose
         # states overflowed 24 bits on robot_netx_l1 (conv2's pre-activations reach 10.9).
         Row("robot_netx_l1_v64", "robot_far",
             "far, robot mode (stored state), netx variant (QAT, value scale 64), synops loss 0.5, learnt thresholds",
-            overrides=("model=sigma_delta_netx", "model.netx_value_scale=64", "seq.learner=stored",
-                       "loss.synops_weight=0.5", "model.learnable_threshold=true")),
+            overrides=("model=sigma_delta_netx", "model.netx_value_scale=64", "seq.learner=stored") + _L1),
         # The paper's fixed 5-frame mode with the same recipe: every decision restarts from the zero
         # state with a full first frame, so its best point stays far above a tenth.
         Row("fixed_mc_l1", "paper_far",
             "far, fixed 5 frames, motion-compensated, synops loss 0.5, learnt thresholds",
-            overrides=("model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true")),
+            overrides=("model.motion_compensation=true",) + _L1),
     ],
 }
 
