@@ -13,6 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from armnet_rl.config import register
+from conftest import assert_matches_golden
 
 ROOT = Path(__file__).resolve().parents[1]
 register()
@@ -68,6 +69,7 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     assert ev["selected"]["frames"] == best_frames and ev["selected"]["validation_success_rate"] == max(evals)[0]
     best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)
     assert best["frames"] == best_frames
+    assert_matches_golden(f"small_{model}_{seq}", ev)
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo):
@@ -271,6 +273,7 @@ def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_pa
     logged = [float(r.split(",")[col]) for r in rows[1:] if r.split(",")[col]]
     assert logged and all(0 < v < 1_612_120 for v in logged)
     assert res["synops_exact_per_later_frame"] < res["synops_exact_per_first_frame"]
+    assert_matches_golden(f"small_robot_mc_synops_{learner}", json.loads((tmp_path / "eval.json").read_text()))
 
 
 def test_controller_with_motion_compensation_acts_as_the_policy_in_the_env(tmp_path, photo):
