@@ -6,12 +6,14 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import pytest
 import torch
 
+from armnet_rl.errors import DivergedError
 from test_training import ROOT, SMALL, make_cfg
 
 RUN = ["model=ann", "seq=fixed", "train.frames=800", *SMALL, "train.checkpoint_every_frames=80"]
@@ -92,7 +94,7 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(
 
     cfg = make_cfg("model=ann", "train.frames=800", *SMALL, *photo, "optim.lr=1e30", "optim.max_grad_norm=1e30",
                    "collector.init_random_frames=160", "train.checkpoint_every_frames=80")
-    with pytest.raises(FloatingPointError, match=r"non-finite .* at (optimisation step|frame) \d+"):
+    with pytest.raises(DivergedError, match=r"non-finite .* at (optimisation step|frame) \d+"):
         run(cfg, tmp_path)
     ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
     # Learning starts at frame 160; the checkpoint before it is the one kept, and it is sound.
@@ -199,3 +201,28 @@ def test_same_seed_same_eval_json(tmp_path, photo):
     b = run(make_cfg(*cfg), tmp_path / "b")
     drop = {"train_time_s", "eval_time_s"}
     assert {k: v for k, v in a.items() if k not in drop} == {k: v for k, v in b.items() if k not in drop}
+
+
+def test_only_user_errors_become_one_line_exit_2():
+    """A user error is one line and exit 2; a bug (here numpy's broadcast error, a ValueError) keeps
+    its traceback, in the guard itself and through ``train.py``'s Hydra entry point."""
+    import numpy as np
+
+    from armnet_rl.cli import exit_on_user_error
+    from armnet_rl.errors import ConfigError
+
+    with pytest.raises(SystemExit) as exc:
+        with exit_on_user_error():
+            raise ConfigError("model.threshold=-1 is not valid: expected a number >= 0")
+    assert exc.value.code == 2
+    with pytest.raises(ValueError, match="broadcast"):
+        with exit_on_user_error():
+            np.ones(2) + np.ones(3)
+    bug = ("import runpy, sys, numpy as np, armnet_rl.training as T\n"
+           "T.run = lambda cfg, run_dir: np.ones(2) + np.ones(3)\n"
+           "sys.argv = ['train.py', 'progress=false', 'hydra.run.dir=' + sys.argv[1]]\n"
+           "runpy.run_path('train.py', run_name='__main__')\n")
+    with tempfile.TemporaryDirectory() as d:
+        r = subprocess.run([sys.executable, "-c", bug, d], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "Traceback" in r.stderr and "broadcast" in r.stderr, r.stderr[-2000:]
+    assert "error: operands" not in r.stderr

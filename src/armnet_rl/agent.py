@@ -53,6 +53,7 @@ from torchrl.objectives import DQNLoss, HardUpdate
 from .envs import Scenario, make_env, scenario_from
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
+from .errors import DivergedError
 
 __all__ = [
     "Agent",
@@ -358,7 +359,7 @@ class Agent:
         if cost is not None and weight > 0:
             loss = loss + weight * cost.penalty()
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"non-finite loss {loss.item()} at optimisation step {self.updates}")
+            raise DivergedError(f"non-finite loss {loss.item()} at optimisation step {self.updates}")
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.optim.max_grad_norm)

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from .errors import ConfigError
 
 __all__ = ["CameraFaults", "PRESETS", "apply", "draw_gains", "motion_blur"]
 
@@ -41,10 +42,10 @@ class CameraFaults:
     def __post_init__(self):
         for name, value in self.__dict__.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value) or value < 0:
-                raise ValueError(f"camera fault {name} must be a number >= 0, got {value!r}")
+                raise ConfigError(f"camera fault {name} must be a number >= 0, got {value!r}")
         for name in ("white_balance", "exposure", "contrast"):
             if getattr(self, name) >= 1:
-                raise ValueError(f"camera fault {name} must be < 1 (a gain spread), got {getattr(self, name)!r}")
+                raise ConfigError(f"camera fault {name} must be < 1 (a gain spread), got {getattr(self, name)!r}")
 
     @property
     def any(self) -> bool:

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from .scene import PanelScene
+from .errors import ConfigError
 
 __all__ = ["Camera"]
 
@@ -43,9 +44,9 @@ class Camera:
 
     def __init__(self, scene: PanelScene, view_cm: float, out_size: int = 40, grey: bool = False):
         if isinstance(view_cm, bool) or not isinstance(view_cm, (int, float)) or not view_cm > 0:
-            raise ValueError(f"view_cm must be a number > 0, got {view_cm!r}")
+            raise ConfigError(f"view_cm must be a number > 0, got {view_cm!r}")
         if isinstance(out_size, bool) or not isinstance(out_size, int) or out_size < 1:
-            raise ValueError(f"out_size must be an integer >= 1, got {out_size!r}")
+            raise ConfigError(f"out_size must be an integer >= 1, got {out_size!r}")
         self.scene = scene
         self.view_cm = float(view_cm)
         self.out_size = out_size
@@ -54,7 +55,7 @@ class Camera:
         self.view_px = self.block * out_size
         ph, pw = scene.padded_shape
         if self.view_px > min(ph, pw) or self.view_px / 2 > scene.pad_px:
-            raise ValueError(
+            raise ConfigError(
                 f"view {view_cm:g} cm ({self.view_px} px) does not fit the padded scene "
                 f"({pw} x {ph} px, padding {scene.pad_px} px): a view centred on the panel's edge "
                 f"needs padding >= {self.view_px // 2} px"

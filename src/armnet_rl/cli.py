@@ -1,7 +1,8 @@
 """Command-line error handling shared by ``train.py``, ``evaluate.py`` and the tools.
 
-A user error (a bad config value, a missing file, a checkpoint that does not fit) prints one
-line on stderr and exits with code 2; bugs keep their traceback.
+A user error (:class:`armnet_rl.errors.UserError`: a bad config value, a missing file, a
+checkpoint that does not fit) or a config that OmegaConf/Hydra refuses prints one line on
+stderr and exits with code 2. Anything else is a bug and keeps its traceback.
 """
 from __future__ import annotations
 
@@ -10,8 +11,14 @@ import sys
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
+from omegaconf.errors import OmegaConfBaseException
+
+from .errors import UserError
 
 EXIT_USAGE = 2
+# Set once a Hydra task function has started: Hydra ends with exit code 1 both for a config it
+# cannot compose (a user error) and for an exception in the task (a bug); only the first is 2.
+_task_started = False
 
 
 class FailedJobs(Callback):
@@ -35,25 +42,23 @@ class FailedJobs(Callback):
 def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
     """Turn user errors into ``error: <message>`` and exit code 2.
 
-    With ``hydra_errors``, Hydra's own failures (unknown group option, wrong type, unknown
-    key), which Hydra reports itself and ends with exit code 1, end with code 2 as well.
+    With ``hydra_errors`` (around ``@hydra.main``), Hydra's own failures before the task starts
+    (unknown group option, wrong type, unknown key), which Hydra reports itself and ends with exit
+    code 1, end with code 2 as well; a bug inside the task keeps Hydra's traceback and code 1.
     With ``job_dir`` (a multirun job), the error is written to ``job_dir/FAILED`` and the job
     returns instead of exiting, so that the sweep goes on with the other jobs;
     :class:`FailedJobs` ends the sweep with exit code 2.
     """
-    from omegaconf.errors import OmegaConfBaseException
-
-    from .config import ConfigError
-    from .training import RunError
-
+    global _task_started
+    if not hydra_errors:
+        _task_started = True  # the inner guard, inside the task function
     try:
         yield
     except SystemExit as exc:
-        if hydra_errors and exc.code == 1:
+        if hydra_errors and exc.code == 1 and not _task_started:
             sys.exit(EXIT_USAGE)
         raise
-    except (ConfigError, RunError, FileNotFoundError, OmegaConfBaseException, ValueError, FloatingPointError) as exc:
-        # Scene, camera and env checks raise ValueError with a one-line message too.
+    except (UserError, OmegaConfBaseException) as exc:
         message = _one_line(exc)
         print(f"error: {message}", file=sys.stderr)
         if job_dir is not None:

@@ -21,11 +21,9 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
+from .errors import ConfigError
+
 __all__ = ["Config", "ConfigError", "register", "validate"]
-
-
-class ConfigError(ValueError):
-    """A configuration value that cannot be used; the message names it and what is expected."""
 
 
 @dataclass

@@ -27,6 +27,7 @@ from .cli import _one_line
 from .events import EventDrivenArmNet
 from .scene import PanelScene
 from .sdnn import NO_MOVE
+from .errors import ConfigError, RunError
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
 
@@ -104,9 +105,9 @@ class ArmController:
         from .agent import make_run_qnet, run_scenario
 
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-            raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+            raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         if engine not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+            raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.cfg = cfg
         self.max_steps = max_steps
         self.bgr = bool(bgr)
@@ -119,14 +120,14 @@ class ArmController:
             try:
                 self.qnet.net.load_state_dict(weights)
             except (RuntimeError, KeyError) as exc:
-                raise RuntimeError(f"the checkpoint's weights do not fit model={m.kind}: {_one_line(exc)}") from None
+                raise RunError(f"the checkpoint's weights do not fit model={m.kind}: {_one_line(exc)}") from None
         self.qnet.net.to(device).eval()
         self.device = device
         sigma_delta = m.kind == "sigma_delta"
         if engine == "auto":
             engine = "events" if sigma_delta and torch.device(device).type == "cpu" else "dense"
         if engine == "events" and not (sigma_delta and torch.device(device).type == "cpu"):
-            raise ValueError(f"engine='events' runs a sigma-delta network on the CPU, got model.kind={m.kind!r} on device={device!r}")
+            raise ConfigError(f"engine='events' runs a sigma-delta network on the CPU, got model.kind={m.kind!r} on device={device!r}")
         self.engine = engine
         self.events = EventDrivenArmNet(self.qnet.net) if engine == "events" else None
         # The variable mode's reset rule in training (SigmaDeltaQNet.max_len; None: never).
@@ -149,7 +150,7 @@ class ArmController:
         """Centre square of a camera frame, shrunk to the policy's input: ``[C, size, size]`` uint8."""
         frame = np.asarray(frame)
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-            raise ValueError(f"camera frame must be [H, W, 3] uint8, got shape {frame.shape} dtype {frame.dtype}")
+            raise ConfigError(f"camera frame must be [H, W, 3] uint8, got shape {frame.shape} dtype {frame.dtype}")
         h, w = frame.shape[:2]
         side = min(h, w)
         y0, x0 = (h - side) // 2, (w - side) // 2
@@ -320,8 +321,9 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
-
-    from omegaconf.errors import OmegaConfBaseException
+    from .agent import make_scene
+    from .cli import exit_on_user_error
+    from .training import write_json
 
     argv = sys.argv[1:] if argv is None else argv
     args = dict(a.split("=", 1) for a in argv if "=" in a)
@@ -329,20 +331,12 @@ def main(argv: list[str] | None = None) -> int:
     if bad or "run" not in args:
         print("error: usage: python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0]", file=sys.stderr)
         return 2
-    try:
-        n, max_steps, seed = int(args.get("starts", 8)), int(args.get("max_steps", 10)), int(args.get("seed", 0))
+    with exit_on_user_error():
+        n, max_steps, seed = (_int_arg(args, k, d) for k, d in (("starts", 8), ("max_steps", 10), ("seed", 0)))
         if n < 1:
-            raise ValueError(f"starts={n} is not valid: expected an integer >= 1")
+            raise ConfigError(f"starts={n} is not valid: expected an integer >= 1")
         controller = ArmController(args["run"], max_steps=max_steps)
-    except (ValueError, FileNotFoundError, RuntimeError, OmegaConfBaseException) as exc:
-        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    from .agent import make_scene
-    from .cli import exit_on_user_error
-    from .training import write_json
-
-    with exit_on_user_error():  # e.g. a run trained on a photo that has moved since
-        scene = make_scene(controller.cfg)
+        scene = make_scene(controller.cfg)  # e.g. a run trained on a photo that has moved since
     starts = edge_starts(scene, n)
     out = {}
     for faults in (False, True):
@@ -359,6 +353,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
           f"(best reachable in {max_steps} steps: {report['mean_reach_limit_cm']:.2f} cm; paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")
     return 0
+
+
+def _int_arg(args: dict, key: str, default: int) -> int:
+    try:
+        return int(args.get(key, default))
+    except ValueError:
+        raise ConfigError(f"{key}={args[key]!r} is not valid: expected an integer") from None
 
 
 def _plot(scene, starts, out, path):

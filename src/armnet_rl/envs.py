@@ -26,6 +26,7 @@ from gymnasium.vector.utils import batch_space
 from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .camera import Camera
 from .scene import PanelScene, builtin_panel
+from .errors import ConfigError
 
 __all__ = [
     "ACTIONS",
@@ -133,24 +134,24 @@ class Scenario:
             bad = isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
             if bad or (v < 0 if low == 0 else v <= 0):
                 bound = ">= 0" if low == 0 else "> 0"
-                raise ValueError(f"scenario {self.name!r}: {name} must be a number {bound}, got {v!r}")
+                raise ConfigError(f"scenario {self.name!r}: {name} must be a number {bound}, got {v!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ValueError(f"scenario {self.name!r}: max_steps must be an integer >= 1, got {self.max_steps!r}")
+            raise ConfigError(f"scenario {self.name!r}: max_steps must be an integer >= 1, got {self.max_steps!r}")
         if self.grid_spacing_cm is None and self.grid_shape is None:
-            raise ValueError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
+            raise ConfigError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
         if self.grid_spacing_cm is not None and not self.grid_spacing_cm > 0:
-            raise ValueError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
+            raise ConfigError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
         if self.fine_step_cm is not None:
             f = self.fine_step_cm
             if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < self.step_cm:
-                raise ValueError(f"scenario {self.name!r}: fine_step_cm must be a number in (0, step_cm={self.step_cm:g}), got {f!r}")
+                raise ConfigError(f"scenario {self.name!r}: fine_step_cm must be a number in (0, step_cm={self.step_cm:g}), got {f!r}")
         if self.views_cm is not None:
             views = tuple(self.views_cm)
             if not views or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in views):
-                raise ValueError(f"scenario {self.name!r}: views_cm must be a non-empty list of numbers > 0, got {self.views_cm!r}")
+                raise ConfigError(f"scenario {self.name!r}: views_cm must be a non-empty list of numbers > 0, got {self.views_cm!r}")
             object.__setattr__(self, "views_cm", tuple(float(v) for v in views))
         if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
-            raise ValueError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
+            raise ConfigError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -172,12 +173,12 @@ def scenario_from(scenario: str | Scenario = "far", **overrides) -> Scenario:
     """A :class:`Scenario` by name, with fields replaced by ``overrides`` (None is ignored)."""
     if isinstance(scenario, str):
         if scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {scenario!r}: expected one of {sorted(SCENARIOS)}")
+            raise ConfigError(f"unknown scenario {scenario!r}: expected one of {sorted(SCENARIOS)}")
         scenario = SCENARIOS[scenario]
     names = {f.name for f in fields(Scenario)}
     unknown = sorted(set(overrides) - names)
     if unknown:
-        raise ValueError(f"unknown scenario fields {unknown}: expected some of {sorted(names)}")
+        raise ConfigError(f"unknown scenario fields {unknown}: expected some of {sorted(names)}")
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if "grid_shape" in overrides and "grid_spacing_cm" not in overrides:
         overrides["grid_spacing_cm"] = None
@@ -221,16 +222,16 @@ class PanelTask:
             # An explicit list of starts [M, 2] px, walked in order like the grid.
             self.start_list = np.asarray(start, dtype=np.float64).reshape(-1, 2)
             if len(self.start_list) == 0:
-                raise ValueError("start list is empty: expected an array [M, 2] of (x, y) px, M >= 1")
+                raise ConfigError("start list is empty: expected an array [M, 2] of (x, y) px, M >= 1")
             start = "grid"
         if start not in ("random", "grid"):
-            raise ValueError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
+            raise ConfigError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
         views = scenario.views_cm or (scenario.view_cm,)
         if len(self.cameras) != len(views):
-            raise ValueError(f"{len(self.cameras)} cameras for {len(views)} views: expected one per view of {views}")
+            raise ConfigError(f"{len(self.cameras)} cameras for {len(views)} views: expected one per view of {views}")
         self.camera = self.cameras[-1]
         self.scene, self.scenario, self.start = scene, scenario, start
         self.num_envs = num_envs
@@ -248,7 +249,7 @@ class PanelTask:
             corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64)
             farthest = np.hypot(*(corners - self.target).T).max()
             if farthest < self.view_radius_px.max():
-                raise ValueError(
+                raise ConfigError(
                     f"every point of the {w} x {h} px panel lies within the success radius "
                     f"({scenario.success_radius_cm:g} cm = {self.view_radius_px.max():.0f} px) of the target: "
                     "no start can be drawn; use a larger scene or a smaller env.success_radius_cm")
@@ -339,9 +340,9 @@ class PanelTask:
         actions = np.asarray(actions)
         n = self.scenario.n_actions
         if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ValueError(f"actions must be {self.num_envs} integers in [0, {n}), got {actions!r}")
+            raise ConfigError(f"actions must be {self.num_envs} integers in [0, {n}), got {actions!r}")
         if (actions < 0).any() or (actions >= n).any():
-            raise ValueError(f"actions must be integers in [0, {n}), got {actions!r}")
+            raise ConfigError(f"actions must be integers in [0, {n}), got {actions!r}")
         before = self.distance_px()
         self.moves = actions % 4  # the direction (motion blur follows it)
         # Fine moves (actions 4-7) go the same four ways by the fine step, paid per cm moved.
@@ -363,13 +364,13 @@ class PanelTask:
 def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment="none") -> PanelTask:
     if isinstance(augment, str):
         if augment not in PRESETS:
-            raise ValueError(f"augment must be one of {sorted(PRESETS)} or a CameraFaults, got {augment!r}")
+            raise ConfigError(f"augment must be one of {sorted(PRESETS)} or a CameraFaults, got {augment!r}")
         augment = PRESETS[augment]
     scenario = scenario_from(scenario, **scenario_overrides)
     if scene is None:
         scene = builtin_panel()
     elif not isinstance(scene, PanelScene):
-        raise ValueError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
+        raise ConfigError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
     views = scenario.views_cm or (scenario.view_cm,)
     cameras = [Camera(scene, v, out_size=obs_size, grey=grey) for v in views]
     return PanelTask(scene, scenario, num_envs, cameras, start=start, faults=augment)
@@ -420,7 +421,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
                  obs_size: int = 40, grey: bool = False, render_mode: str | None = None, augment="none",
                  **scenario_overrides):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
@@ -476,7 +477,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
         modes = {"disabled": AutoresetMode.DISABLED, "same_step": AutoresetMode.SAME_STEP}
         mode = modes.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
         if mode not in modes.values():
-            raise ValueError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
+            raise ConfigError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
         self.autoreset_mode = mode
         self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment)
         self.num_envs = num_envs
@@ -571,9 +572,9 @@ def make_env(
     from torchrl.envs.libs.gym import GymWrapper
 
     if seq not in ("fixed", "variable"):
-        raise ValueError(f"seq must be 'fixed' or 'variable', got {seq!r}")
+        raise ConfigError(f"seq must be 'fixed' or 'variable', got {seq!r}")
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+        raise ConfigError(f"frames must be an integer >= 1, got {frames!r}")
     vec = PanelCenteringVectorEnv(num_envs, scenario, scene, start=start, obs_size=obs_size, grey=grey,
                                   autoreset_mode=AutoresetMode.DISABLED, augment=augment, **scenario_overrides)
     base = GymWrapper(vec, device=device)

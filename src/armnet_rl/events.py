@@ -32,6 +32,7 @@ import torch
 
 from .models import SYNAPSES, ArmNet
 from .sdnn import NO_MOVE, Conv, Delta
+from .errors import ConfigError
 
 __all__ = ["EventDrivenArmNet"]
 
@@ -115,7 +116,7 @@ class EventDrivenArmNet:
 
     def __init__(self, net: ArmNet):
         if net.kind != "sigma_delta":
-            raise ValueError(f"event-driven inference needs a sigma-delta ArmNet, got kind={net.kind!r}")
+            raise ConfigError(f"event-driven inference needs a sigma-delta ArmNet, got kind={net.kind!r}")
         with torch.no_grad():
             if net.quantize_weights:
                 params = net.quantized_parameters()
@@ -162,9 +163,9 @@ class EventDrivenArmNet:
     def step(self, frame: np.ndarray, move: int = NO_MOVE) -> np.ndarray:
         frame = np.asarray(frame)
         if frame.shape != self.in_shape or frame.dtype != np.uint8:
-            raise ValueError(f"frame must be {list(self.in_shape)} uint8, got shape {list(frame.shape)} dtype {frame.dtype}")
+            raise ConfigError(f"frame must be {list(self.in_shape)} uint8, got shape {list(frame.shape)} dtype {frame.dtype}")
         if move not in (NO_MOVE, 0, 1, 2, 3):
-            raise ValueError(f"move must be -1 (none) or 0-3 (up, down, left, right), got {move!r}")
+            raise ConfigError(f"move must be -1 (none) or 0-3 (up, down, left, right), got {move!r}")
         synops: dict[str, float] = {}
         if self.motion_compensation and move != NO_MOVE:
             self._compensate(move, synops)

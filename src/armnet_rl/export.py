@@ -31,6 +31,7 @@ from torch import nn
 
 from .models import INPUT_SCALE, ArmNet
 from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
+from .errors import ConfigError
 
 __all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
            "netx_scaling", "NETX_LAYERS", "NETX_MAX_VALUE_SCALE"]
@@ -61,7 +62,7 @@ def export_onnx(net: ArmNet, path: str | Path, opset: int = 17) -> Path:
     The batch dimension is dynamic. Returns the path.
     """
     if net.kind != "ann":
-        raise ValueError(f"ONNX export is for kind='ann' (a plain graph), got kind={net.kind!r}; "
+        raise ConfigError(f"ONNX export is for kind='ann' (a plain graph), got kind={net.kind!r}; "
                          "load its state_dict into ArmNet(kind='ann') to export the same weights")
     path = Path(path)
     model = _FramesToQ(net).eval()
@@ -96,15 +97,15 @@ def check_onnx(path: str | Path, net: ArmNet, frames: np.ndarray, atol: float = 
 # ------------------------------------------------------------------------------ netx
 def _check_netx(net: ArmNet) -> None:
     if net.kind != "sigma_delta":
-        raise ValueError(f"netx export needs a sigma-delta ArmNet with dense_activation='relu', got kind={net.kind!r}: "
+        raise ConfigError(f"netx export needs a sigma-delta ArmNet with dense_activation='relu', got kind={net.kind!r}: "
                          "train model=sigma_delta_netx or model=sigma_delta_relu, or load a ReLU net's state_dict into "
                          "ArmNet('sigma_delta', dense_activation='relu')")
     if net.dense_activation != "relu":
-        raise ValueError(f"netx export needs dense_activation='relu' (netx's sigma-delta neurons are ReLU only), got "
+        raise ConfigError(f"netx export needs dense_activation='relu' (netx's sigma-delta neurons are ReLU only), got "
                          f"{net.dense_activation!r}: train model=sigma_delta_netx or model=sigma_delta_relu; a TanH net's weights compute "
                          "something else under ReLU")
     if net.motion_compensation:
-        raise ValueError("netx export of a motion-compensated ArmNet (model.motion_compensation=true) is not possible: "
+        raise ConfigError("netx export of a motion-compensated ArmNet (model.motion_compensation=true) is not possible: "
                          "netx's neurons cannot shift their delta references and sums by the camera's move; the chip "
                          "would need a per-move state shift (a 4/2/1 px roll of each conv layer's state) before each frame")
 
@@ -299,7 +300,7 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float | None = N
                     th = _threshold(block.neuron.delta)
                     vth = int(math.floor(th * c + 0.5))
                     if np.abs(bias).max(initial=0) >= NETX_BIAS_LIMIT or vth >= NETX_BIAS_LIMIT:
-                        raise ValueError(f"{name}'s scaled bias {np.abs(bias).max():.3g} or threshold {vth} is not below "
+                        raise ConfigError(f"{name}'s scaled bias {np.abs(bias).max():.3g} or threshold {vth} is not below "
                                          f"2**19 (netx shifts both by 12 into Lava's int32): lower max_value_scale")
                     g["bias"] = bias.astype(np.int32)
                     _bytes(g, "neuron/activation", "relu")
@@ -332,7 +333,7 @@ def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[
     from .qnet import STEP_KEY, SigmaDeltaQNet
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"check={episodes!r} is not valid: expected an integer >= 1 (episodes)")
+        raise ConfigError(f"check={episodes!r} is not valid: expected an integer >= 1 (episodes)")
     if not isinstance(qnet, SigmaDeltaQNet):
         raise ValueError(f"the netx check needs the variable-mode sigma-delta Q-module, got {type(qnet).__name__}")
     # The episodes are played in variable mode on the CPU, whatever the run trained with.
@@ -441,14 +442,14 @@ def _parse(argv: list[str]) -> tuple[str, str, int | None]:
     checks = [a for a in argv if a == "check" or a.startswith("check=")]
     formats = [a for a in argv if not a.startswith("run=") and a not in checks]
     if len(runs) != 1 or len(formats) != 1 or formats[0] not in ("netx", "onnx") or len(checks) > 1:
-        raise ValueError(f"arguments {argv} are not valid: {USAGE}")
+        raise ConfigError(f"arguments {argv} are not valid: {USAGE}")
     episodes = None
     if checks:
         if formats[0] != "netx":
-            raise ValueError(f"{checks[0]} is for netx: the check runs the netx file in armnet_rl.netx_sim")
+            raise ConfigError(f"{checks[0]} is for netx: the check runs the netx file in armnet_rl.netx_sim")
         value = checks[0].partition("=")[2] or str(CHECK_EPISODES)
         if not value.isdigit() or int(value) < 1:
-            raise ValueError(f"{checks[0]} is not valid: expected check=N, N an integer >= 1 (episodes)")
+            raise ConfigError(f"{checks[0]} is not valid: expected check=N, N an integer >= 1 (episodes)")
         episodes = int(value)
     return runs[0], formats[0], episodes
 
@@ -467,10 +468,7 @@ def main(argv: list[str] | None = None) -> int:
         run = Path(run)
         cfg, payload = load_run(run)
         weights, selected = trained_weights(run, cfg, payload, with_info=True)
-        try:
-            controller = ArmController.from_weights(cfg, weights)
-        except RuntimeError as exc:  # weights that do not fit the run's model: a user error
-            raise ValueError(str(exc)) from None
+        controller = ArmController.from_weights(cfg, weights)  # RunError if the weights do not fit
         net = controller.qnet.net
         if fmt == "onnx":
             print(export_onnx(net, run / "armnet.onnx"))

@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .errors import ConfigError
 from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
                    NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
 
@@ -111,19 +112,19 @@ class ArmNet(nn.Module):
     ):
         super().__init__()
         if kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+            raise ConfigError(f"kind must be one of {KINDS}, got {kind!r}")
         if dense_activation not in DENSE_ACTIVATIONS:
-            raise ValueError(f"dense_activation must be one of {DENSE_ACTIVATIONS}, got {dense_activation!r}")
+            raise ConfigError(f"dense_activation must be one of {DENSE_ACTIVATIONS}, got {dense_activation!r}")
         if kind == "ann" and learnable_threshold:
-            raise ValueError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
+            raise ConfigError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
         if kind == "ann" and motion_compensation:
-            raise ValueError("motion_compensation=True needs kind='sigma_delta', got kind='ann'")
+            raise ConfigError("motion_compensation=True needs kind='sigma_delta', got kind='ann'")
         if motion_compensation and (isinstance(move_px, bool) or not isinstance(move_px, int) or move_px < 4 or move_px % 4):
-            raise ValueError(f"motion_compensation needs a move of a whole multiple of 4 input px (two stride-2 convs), got move_px={move_px!r}")
+            raise ConfigError(f"motion_compensation needs a move of a whole multiple of 4 input px (two stride-2 convs), got move_px={move_px!r}")
         if in_channels < 1:
-            raise ValueError(f"in_channels must be >= 1, got {in_channels!r}")
+            raise ConfigError(f"in_channels must be >= 1, got {in_channels!r}")
         if image_size < 15:  # the smallest frame that leaves the last conv a 1 x 1 output
-            raise ValueError(f"image_size must be >= 15 for ArmNet's three unpadded convs, got {image_size!r}")
+            raise ConfigError(f"image_size must be >= 15 for ArmNet's three unpadded convs, got {image_size!r}")
         self.kind = kind
         self.in_channels = in_channels
         self.image_size = image_size
@@ -132,7 +133,7 @@ class ArmNet(nn.Module):
         self.dense_activation = dense_activation
         self.quantize_weights = bool(quantize_weights)
         if not (isinstance(netx_value_scale, (int, float)) and math.isfinite(netx_value_scale) and netx_value_scale > 0):
-            raise ValueError(f"netx_value_scale must be a finite number > 0, got {netx_value_scale!r}")
+            raise ConfigError(f"netx_value_scale must be a finite number > 0, got {netx_value_scale!r}")
         self.netx_value_scale = float(netx_value_scale)
         self.motion_compensation = bool(motion_compensation)
         self.move_px = int(move_px)

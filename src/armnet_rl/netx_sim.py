@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from .errors import ConfigError
 
 __all__ = ["NetxSim", "STATE_EXP", "VALUE_SHIFT"]
 
@@ -85,7 +86,7 @@ class NetxSim:
             for i in range(len(group)):
                 self.layers.append(self._read(group[str(i)], i))
         if not self.layers[-1].get("sigma_output"):
-            raise ValueError("the file has no sigma output layer: expected the last layer to have neuron/sigma_output")
+            raise ConfigError("the file has no sigma output layer: expected the last layer to have neuron/sigma_output")
         self.in_shape = self.layers[0]["shape"]
         self.delay = sum(layer["type"] in ("conv", "dense") for layer in self.layers)
         self.peak = 0  # the largest |sigma| so far, in state units, over all frames and resets
@@ -96,7 +97,7 @@ class NetxSim:
     def _read(g, i: int) -> dict:
         kind = g["type"][0].decode("ascii")
         if kind not in ("input", "conv", "dense", "flatten"):
-            raise ValueError(f"layer {i}: type {kind!r} is not supported: expected input, conv, dense or flatten")
+            raise ConfigError(f"layer {i}: type {kind!r} is not supported: expected input, conv, dense or flatten")
         layer = {"type": kind, "shape": tuple(int(v) for v in g["shape"][()])}
         if kind in ("conv", "dense"):
             layer["weight"] = g["weight"][()].astype(np.int64)
@@ -111,11 +112,11 @@ class NetxSim:
             layer["stride"] = tuple(int(v) for v in g["stride"][()])
             layer["padding"] = tuple(int(v) for v in g["padding"][()])
             if tuple(g["dilation"][()]) != (1, 1) or int(g["groups"][()]) != 1:
-                raise ValueError(f"layer {i}: dilation {tuple(g['dilation'][()])} and groups {int(g['groups'][()])} "
+                raise ConfigError(f"layer {i}: dilation {tuple(g['dilation'][()])} and groups {int(g['groups'][()])} "
                                  "are not supported: expected (1, 1) and 1")
             layer["bias"] = layer["bias"].reshape(-1, 1, 1)  # per channel
         if kind == "input" and ("weight" in g or "bias" in g):
-            raise ValueError(f"layer {i}: an input weight/bias (netx's unused input transform) is not supported: "
+            raise ConfigError(f"layer {i}: an input weight/bias (netx's unused input transform) is not supported: "
                              "the input neuron is fed the frame's integers as they are (re-export the file)")
         if kind == "input" or (kind in ("conv", "dense") and not layer["sigma_output"]):
             layer["vth"] = int(g["neuron/vThMant"][()]) << VALUE_SHIFT
@@ -181,7 +182,7 @@ class NetxSim:
     def _input(self, frame: np.ndarray) -> np.ndarray:
         frame = np.asarray(frame)
         if frame.shape != self.in_shape or frame.dtype != np.uint8:
-            raise ValueError(f"frame must be uint8 {list(self.in_shape)}, got {frame.dtype} {list(frame.shape)}")
+            raise ConfigError(f"frame must be uint8 {list(self.in_shape)}, got {frame.dtype} {list(frame.shape)}")
         return self._delta(0, frame.astype(np.int64) << VALUE_SHIFT)
 
     def step(self, frame: np.ndarray) -> np.ndarray:

@@ -61,6 +61,7 @@ from torchrl.modules import recurrent_mode
 
 from .models import KINDS, ArmNet
 from .sdnn import NETX_MAX_VALUE_SCALE, NO_MOVE, ActivityCounter, EventCost
+from .errors import ConfigError
 
 SEQS = ("fixed", "variable")
 MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)
@@ -92,7 +93,7 @@ class _ArmQNet(TensorDictModuleBase):
     def __init__(self, net: ArmNet, seq: str, observation_key="observation", action_value_key="action_value"):
         super().__init__()
         if seq not in SEQS:
-            raise ValueError(f"seq must be one of {SEQS}, got {seq!r}")
+            raise ConfigError(f"seq must be one of {SEQS}, got {seq!r}")
         self.net = net
         self.seq = seq
         self.observation_key = observation_key
@@ -207,7 +208,7 @@ class SigmaDeltaQNet(_ArmQNet):
         if net.kind != "sigma_delta":
             raise ValueError(f"SigmaDeltaQNet needs a sigma-delta ArmNet, got kind={net.kind!r}")
         if max_len is not None and max_len < 1:
-            raise ValueError(f"max_len must be >= 1 or None, got {max_len!r}")
+            raise ConfigError(f"max_len must be >= 1 or None, got {max_len!r}")
         self.max_len = max_len
         self.default_recurrent_mode = bool(default_recurrent_mode)
         self._state_shapes = net.state_shapes()
@@ -334,9 +335,9 @@ def make_qnet(
     ``.forward_sequence(td)``.
     """
     if kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+        raise ConfigError(f"kind must be one of {KINDS}, got {kind!r}")
     if seq not in SEQS:
-        raise ValueError(f"seq must be one of {SEQS}, got {seq!r}")
+        raise ConfigError(f"seq must be one of {SEQS}, got {seq!r}")
     sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad,
                    motion_compensation=motion_compensation, move_px=move_px)
     net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,

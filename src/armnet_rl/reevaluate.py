@@ -6,8 +6,9 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from .cli import _one_line
-from .config import Config, ConfigError, validate
-from .training import RunError, eval_summary, load_checkpoint, write_json
+from .config import Config, validate
+from .training import eval_summary, load_checkpoint, write_json
+from .errors import ConfigError, RunError
 
 GROUPS = {"env": ("env.scenario", ("far", "close")), "seq": ("seq.mode", ("fixed", "variable"))}
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from .errors import ConfigError, MissingFileError
 
 __all__ = ["PanelScene", "builtin_panel", "default_cache_dir", "read_image"]
 
@@ -55,24 +56,24 @@ class PanelScene:
         if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
             shape = getattr(img, "shape", None)
             dtype = getattr(img, "dtype", type(img).__name__)
-            raise ValueError(f"scene image must be an [H, W, 3] uint8 RGB array, got shape {shape} dtype {dtype}")
+            raise ConfigError(f"scene image must be an [H, W, 3] uint8 RGB array, got shape {shape} dtype {dtype}")
         if min(img.shape[:2]) < 1:
-            raise ValueError(f"scene image is empty: shape {img.shape}")
+            raise ConfigError(f"scene image is empty: shape {img.shape}")
         self.px_per_cm = _positive_number(self.px_per_cm, "px_per_cm")
         try:
             tx, ty = (float(v) for v in self.target_px)
         except (TypeError, ValueError):
-            raise ValueError(f"target_px must be two numbers (x, y) in px, got {self.target_px!r}") from None
+            raise ConfigError(f"target_px must be two numbers (x, y) in px, got {self.target_px!r}") from None
         h, w = img.shape[:2]
         if not (np.isfinite(tx) and np.isfinite(ty) and 0 <= tx < w and 0 <= ty < h):
-            raise ValueError(f"target_px {self.target_px!r} is outside the image (x in [0, {w}), y in [0, {h}))")
+            raise ConfigError(f"target_px {self.target_px!r} is outside the image (x in [0, {w}), y in [0, {h}))")
         self.target_px = (tx, ty)
         if isinstance(self.pad_px, bool) or not isinstance(self.pad_px, (int, np.integer)) or self.pad_px < 0:
-            raise ValueError(f"pad_px must be an integer >= 0, got {self.pad_px!r}")
+            raise ConfigError(f"pad_px must be an integer >= 0, got {self.pad_px!r}")
         self.pad_px = int(self.pad_px)
         color = tuple(self.pad_color)
         if len(color) != 3 or not all(isinstance(c, (int, np.integer)) and 0 <= c <= 255 for c in color):
-            raise ValueError(f"pad_color must be three integers in [0, 255], got {self.pad_color!r}")
+            raise ConfigError(f"pad_color must be three integers in [0, 255], got {self.pad_color!r}")
         self.pad_color = tuple(int(c) for c in color)
 
     # ------------------------------------------------------------------ geometry
@@ -150,10 +151,10 @@ class PanelScene:
 
 def _positive_number(value, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+        raise ConfigError(f"{name} must be a number > 0, got {value!r}")
     value = float(value)
     if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+        raise ConfigError(f"{name} must be a number > 0, got {value!r}")
     return value
 
 
@@ -172,7 +173,7 @@ def resolve_path(path: str | os.PathLike) -> Path:
     except (ImportError, ValueError):
         spec = None
     if spec is None or not spec.submodule_search_locations:
-        raise FileNotFoundError(f"{text!r}: no installed package {package!r} to find {rest!r} in")
+        raise MissingFileError(f"{text!r}: no installed package {package!r} to find {rest!r} in")
     return Path(list(spec.submodule_search_locations)[0]) / rest
 
 
@@ -181,15 +182,15 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     uint8 RGB, refusing truncated or corrupt files."""
     path = resolve_path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"panel image not found: {str(path)!r}")
+        raise MissingFileError(f"panel image not found: {str(path)!r}")
     data = path.read_bytes()
     if data[:3] == b"\xff\xd8\xff" and data.rstrip(b"\x00")[-2:] != b"\xff\xd9":
         # libjpeg decodes a truncated JPEG with a warning and grey fill: refuse it instead.
-        raise ValueError(f"panel image {str(path)!r} is a truncated JPEG (no end-of-image marker)")
+        raise ConfigError(f"panel image {str(path)!r} is a truncated JPEG (no end-of-image marker)")
     # IMREAD_COLOR honours the EXIF orientation tag, as documented for cv2.imread.
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise ValueError(f"panel image {str(path)!r} could not be decoded: expected a PNG, JPEG or TIFF file")
+        raise ConfigError(f"panel image {str(path)!r} could not be decoded: expected a PNG, JPEG or TIFF file")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -199,28 +200,28 @@ def load_annotation(path: str | os.PathLike) -> dict:
 
     path = resolve_path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"annotation file not found: {str(path)!r}")
+        raise MissingFileError(f"annotation file not found: {str(path)!r}")
     try:
         data = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ValueError(f"annotation {str(path)!r} is not valid YAML: {first}") from None
+        raise ConfigError(f"annotation {str(path)!r} is not valid YAML: {first}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"annotation {str(path)!r} must be a mapping with target_px and px_per_cm, got {type(data).__name__}")
+        raise ConfigError(f"annotation {str(path)!r} must be a mapping with target_px and px_per_cm, got {type(data).__name__}")
     known = {"target_px", "px_per_cm", "pad_px", "pad_color", "name"}
     unknown = sorted(set(map(str, data)) - known)
     if unknown:
-        raise ValueError(f"annotation {str(path)!r} has unknown keys {unknown}; expected some of {sorted(known)}")
+        raise ConfigError(f"annotation {str(path)!r} has unknown keys {unknown}; expected some of {sorted(known)}")
     for key in ("target_px", "px_per_cm"):
         if key not in data:
-            raise ValueError(f"annotation {str(path)!r} is missing {key!r} (expected target_px: [x, y] and px_per_cm: <number>)")
+            raise ConfigError(f"annotation {str(path)!r} is missing {key!r} (expected target_px: [x, y] and px_per_cm: <number>)")
     target = data["target_px"]
     if (
         not isinstance(target, (list, tuple))
         or len(target) != 2
         or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in target)
     ):
-        raise ValueError(f"annotation {str(path)!r}: target_px must be [x, y] in px, got {target!r}")
+        raise ConfigError(f"annotation {str(path)!r}: target_px must be [x, y] in px, got {target!r}")
     if "pad_color" in data and isinstance(data["pad_color"], list):
         data["pad_color"] = tuple(data["pad_color"])
     if "name" in data:
@@ -264,7 +265,7 @@ def builtin_panel(
     """
     for name, v in (("width_px", width_px), ("height_px", height_px)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 200:
-            raise ValueError(f"{name} must be an integer >= 200, got {v!r}")
+            raise ConfigError(f"{name} must be an integer >= 200, got {v!r}")
     px_per_cm = _positive_number(px_per_cm, "px_per_cm")
     key = f"v{GENERATOR_VERSION}-s{seed}-{width_px}x{height_px}-{px_per_cm:g}"
     name = f"builtin-{seed}"

@@ -47,6 +47,7 @@ from collections.abc import Mapping
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from .errors import ConfigError
 
 State = dict[str, Tensor]
 
@@ -117,9 +118,9 @@ class Delta(nn.Module):
     def __init__(self, threshold: float = 0.0, *, learnable: bool = False, scale_grad: float = 1.5, tau_grad: float = 1.0):
         super().__init__()
         if not (isinstance(threshold, (int, float)) and math.isfinite(threshold) and threshold >= 0):
-            raise ValueError(f"threshold must be a finite number >= 0, got {threshold!r}")
+            raise ConfigError(f"threshold must be a finite number >= 0, got {threshold!r}")
         if tau_grad <= 0:
-            raise ValueError(f"tau_grad must be > 0, got {tau_grad!r}")
+            raise ConfigError(f"tau_grad must be > 0, got {tau_grad!r}")
         self.learnable = bool(learnable)
         self.scale_grad = float(scale_grad)
         self.tau_grad = float(tau_grad)

@@ -27,10 +27,11 @@ import torch
 from omegaconf import OmegaConf
 
 from . import agent as A
-from .config import ConfigError, validate
+from .config import validate
 from .camera import Camera
 from .envs import grid_starts
 from .evaluation import evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
+from .errors import ConfigError, RunError, DivergedError
 
 __all__ = ["run", "RunError"]
 
@@ -40,10 +41,6 @@ METRIC_FIELDS = [
     "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate", "lr",
     "train_synops_per_frame", "synops_per_decision",
 ]
-
-
-class RunError(RuntimeError):
-    """A run that cannot go on (e.g. a resume without a checkpoint); the message says why."""
 
 
 @dataclass
@@ -338,7 +335,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                 row["loss"] = float(np.mean([s["loss"] for s in steps]))
                 row["train_synops_per_frame"] = float(np.mean([s["synops_per_frame"] for s in steps]))
                 if not np.isfinite(row.get("mean_q", 0.0)):
-                    raise FloatingPointError(f"non-finite Q-values at frame {frames}")
+                    raise DivergedError(f"non-finite Q-values at frame {frames}")
             row["updates"] = p.agent.updates
             row["time_s"] = time.perf_counter() - t0
             if cfg.eval.every_frames and frames >= next_eval:

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 
 from ..qnet import make_qnet
+from ..errors import ConfigError, MissingFileError
 
 
 def _median_ms(fn, repeats: int, warmup: int = 10) -> float:
@@ -151,14 +152,14 @@ def main(argv: list[str]) -> dict:
     reference = make_qnet("ann", "variable", in_channels=C)
     if args.weights:
         if not os.path.isfile(args.weights):
-            raise FileNotFoundError(f"--weights {args.weights!r}: no such file")
+            raise MissingFileError(f"--weights {args.weights!r}: no such file")
         payload = torch.load(args.weights, map_location="cpu", weights_only=False)
         # A run's checkpoint (checkpoints/last.pt) holds the state_dict under "model".
         state = payload.get("model", payload) if isinstance(payload, dict) else payload
         try:
             reference.net.load_state_dict(state)
         except (RuntimeError, TypeError, AttributeError) as exc:
-            raise ValueError(f"--weights {args.weights!r} is not an ArmNet state_dict for {C} input "
+            raise ConfigError(f"--weights {args.weights!r} is not an ArmNet state_dict for {C} input "
                              f"channel(s): {str(exc).splitlines()[0]}") from None
     weights = reference.net.state_dict()
 
