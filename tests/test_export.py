@@ -360,7 +360,7 @@ def test_the_deployable_variant_from_the_config():
 def test_export_cli(tmp_path, capsys):
     from omegaconf import OmegaConf
 
-    from armnet_rl.training import CHECKPOINT_VERSION
+    from armnet_rl.checkpoints import CHECKPOINT_VERSION
     from test_training import make_cfg
 
     cfg = make_cfg("model=sigma_delta_relu", "eval.select_best=false")

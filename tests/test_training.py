@@ -60,7 +60,7 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     # Learning starts once the 80 random frames are in: 4 batches x (80 / 20) updates.
     assert float(last["loss"]) > 0 and int(last["updates"]) == 4 * 4
     ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
-    assert ck["frames"] == 320 and ck["model_kind"] == model and not list((tmp_path / "checkpoints").glob(".*tmp"))
+    assert ck["frames"] == 320 and ck["model_kind"] == model and not list((tmp_path / "checkpoints").glob(".*.tmp*"))
     # The final evaluation used the weights that did best on the validation starts.
     evals = [dict(zip(header, r.split(","))) for r in rows[1:]]
     evals = [(float(r["success_rate"]), -float(r["mean_final_distance_cm"]), int(r["frames"])) for r in evals

@@ -14,6 +14,7 @@ from hydra.experimental.callback import Callback
 from omegaconf.errors import OmegaConfBaseException
 
 from .errors import UserError
+from .files import write_text
 
 EXIT_USAGE = 2
 # Set once a Hydra task function has started: Hydra ends with exit code 1 both for a config it
@@ -62,7 +63,7 @@ def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
         message = _one_line(exc)
         print(f"error: {message}", file=sys.stderr)
         if job_dir is not None:
-            (Path(job_dir) / "FAILED").write_text(message + "\n")
+            write_text(Path(job_dir) / "FAILED", message + "\n")
             return
         sys.exit(EXIT_USAGE)
 

@@ -21,13 +21,17 @@ from typing import Protocol
 import cv2
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 
+from .agent import make_run_qnet, make_scene, run_scenario
 from .augment import PRESETS, CameraFaults, apply, draw_gains
-from .cli import _one_line
+from .cli import _one_line, exit_on_user_error
+from .errors import ConfigError, RunError
 from .events import EventDrivenArmNet
+from .files import save_figure, write_json
+from .reevaluate import load_run, trained_weights
 from .scene import PanelScene
 from .sdnn import NO_MOVE
-from .errors import ConfigError, RunError
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
 
@@ -88,8 +92,6 @@ class ArmController:
 
     def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu",
                  engine: str = "auto"):
-        from .reevaluate import load_run, trained_weights
-
         cfg, payload = load_run(Path(run))
         self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device, engine)
 
@@ -102,8 +104,6 @@ class ArmController:
         return self
 
     def _setup(self, cfg, weights, max_steps, bgr, device, engine) -> None:
-        from .agent import make_run_qnet, run_scenario
-
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         if engine not in ENGINES:
@@ -293,8 +293,6 @@ def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int,
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
     """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
-    from .agent import run_scenario
-
     scenario = run_scenario(controller.cfg)
     rng = np.random.default_rng(seed)
     finals, paths = [], []
@@ -321,10 +319,6 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
-    from .agent import make_scene
-    from .cli import exit_on_user_error
-    from .training import write_json
-
     argv = sys.argv[1:] if argv is None else argv
     args = dict(a.split("=", 1) for a in argv if "=" in a)
     bad = [a for a in argv if "=" not in a] + [k for k in args if k not in ("run", "starts", "max_steps", "seed")]
@@ -363,14 +357,10 @@ def _int_arg(args: dict, key: str, default: int) -> int:
 
 
 def _plot(scene, starts, out, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     w, h = scene.size_px
     step = max(1, w // 1600)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    fig = Figure(figsize=(12, 5))  # not pyplot: no global state (see evaluation.plot_final_positions)
+    axes = fig.subplots(1, 2)
     for ax, (name, res) in zip(axes, out.items()):
         ax.imshow(scene.image[::step, ::step], extent=(0, w, h, 0))
         for p in res["paths"]:
@@ -379,8 +369,7 @@ def _plot(scene, starts, out, path):
         ax.set_title(f"{name}: mean final distance {res['mean_final_distance_cm']:.2f} cm", fontsize=9)
         ax.set_axis_off()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 if __name__ == "__main__":

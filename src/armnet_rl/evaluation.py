@@ -9,16 +9,20 @@ error that a perfect policy would reach (about 0.383 x step).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 
+from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
 from .envs import grid_starts
+from .files import save_figure
 from .scene import PanelScene
 
-__all__ = ["evaluate", "fewest_steps", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
+__all__ = ["evaluate", "eval_summary", "fewest_steps", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
 
 
 def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
@@ -95,8 +99,6 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``,
     ``fewest_steps``).
     """
-    from .agent import make_train_env, run_scenario
-
     scenario = run_scenario(cfg, view_cm)
     if starts is None:
         starts = grid_starts(scene, scenario)
@@ -112,7 +114,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     actor.eval()
     # The ANN spends all its MACs on every frame: there is nothing to count.
     count_activity = count_activity and qnet.net.kind == "sigma_delta"
-    counter_ctx = qnet.count_activity() if count_activity else _null()
+    counter_ctx = qnet.count_activity() if count_activity else contextlib.nullcontext()
     with counter_ctx as counter:
         for lo in range(0, n, batch):
             chunk = starts[lo : lo + batch]
@@ -124,7 +126,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             views[lo : lo + len(chunk)] = td["view_cm"].cpu().numpy()
             finished = torch.zeros(len(chunk), dtype=torch.bool)
             for _ in range(scenario.longest_episode):
-                td = _act_on_unfinished(actor, td, finished)
+                td = act_on_unfinished(actor, td, finished)
                 out, td = env.step_and_maybe_reset(td)
                 nxt = out["next"].cpu()
                 done = nxt["done"].reshape(-1)
@@ -185,8 +187,6 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
     |difference| over the actions, mean and max over steps), and the same three for the steps
     past the window alone (``beyond_window_*``, with their count ``beyond_window_steps``).
     """
-    from .agent import learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
-
     learner = make_learner_qnet(cfg, qnet)
     scenario = run_scenario(cfg)
     window = learner_window(cfg) if needs_window(cfg) else None  # None: the stored state, no window
@@ -198,7 +198,7 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
     finished = torch.zeros(len(starts), dtype=torch.bool)
     dq, same, beyond = [], [], []
     for _ in range(scenario.longest_episode):
-        td = _act_on_unfinished(actor, td, finished)
+        td = act_on_unfinished(actor, td, finished)
         active = ~finished
         live = td[active]
         q_learn = learner(live.select(*learner.in_keys).clone())["action_value"]
@@ -237,7 +237,7 @@ def evaluate_views(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> d
     return out
 
 
-def _act_on_unfinished(actor, td, finished: torch.Tensor):
+def act_on_unfinished(actor, td, finished: torch.Tensor):
     """Run the policy only for the episodes still going: finished envs are never looked at
     again, so their (auto-reset) steps need no network pass. Their action is a zero vector."""
     if not finished.any():
@@ -283,26 +283,27 @@ def _activity_fields(activity: dict | None, qnet) -> dict:
     return out
 
 
-class _null:
-    def __enter__(self):
-        return None
+def eval_summary(cfg, res: dict, frames: int) -> dict:
+    """What ``eval.json`` holds: ``res`` of :func:`evaluate` without the per-start arrays, and the run's settings."""
+    out = {k: v for k, v in res.items() if k != "per_start"}
+    out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
+               threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
+               input_threshold=float(input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
+               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}", augment=cfg.env.augment,
+               eval_augment=cfg.eval.augment)
+    return out
 
-    def __exit__(self, *exc):
-        return False
 
 
 def plot_final_positions(scene: PanelScene, result: dict, path: str | Path, title: str = "") -> None:
     """The paper's Figure 4: the panel with each episode's final position, the target marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     w, h = scene.size_px
     scale = max(1, int(math.ceil(max(w, h) / 1600)))
     small = scene.image[::scale, ::scale]
     per = result["per_start"]
-    fig, ax = plt.subplots(figsize=(8, 8 * h / w))
+    # A Figure, not pyplot: no global backend or figure list, so this is safe in a notebook too.
+    fig = Figure(figsize=(8, 8 * h / w))
+    ax = fig.subplots()
     ax.imshow(small, extent=(0, w, h, 0))
     ok = per["success"]
     fp = per["final_px"]
@@ -317,11 +318,7 @@ def plot_final_positions(scene: PanelScene, result: dict, path: str | Path, titl
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title(title or f"{result['success_rate']:.1%} centred, mean error {result['mean_error_cm']:.2f} cm", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path, dpi=120)
 
 
 @torch.no_grad()
@@ -332,8 +329,6 @@ def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
     uint8 (the newest camera frame at each position), ``actions`` ``[T]`` (0 up, 1 down, 2
     left, 3 right; 4-7 the fine moves, ``envs.FINE_ACTIONS``), ``distance_cm`` ``[T + 1]`` and ``success``.
     """
-    from .agent import make_train_env, run_scenario
-
     scenario = run_scenario(cfg)
     env = make_train_env(cfg, scene, num_envs=1, start=np.asarray(start_px, dtype=np.float64).reshape(1, 2))
     if hasattr(qnet, "make_tensordict_primer"):

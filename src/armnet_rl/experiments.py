@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .files import save_figure, write_text
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -423,7 +425,7 @@ def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 
@@ -484,7 +486,7 @@ def learning_curves(stats: list[dict], path: Path) -> Path | None:
     axes[0][0].set_ylabel("validation centred")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 
@@ -557,7 +559,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         text += [f"![learning curves](figures/{curves.name})", ""]
     text += fig_lines
     path = results_dir / f"{suite}.md"
-    path.write_text("\n".join(text) + "\n")
+    write_text(path, "\n".join(text) + "\n")
     if readme is not None and readme.is_file():
         extra = ["Camera faults and the robot protocol (simulated), sigma-delta ArmNet in variable mode:", "", robot] if robot else []
         _into_readme(readme, suite, md_table, fig_lines[:1], extra)
@@ -573,7 +575,7 @@ def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str], ex
     block = "\n".join([start, "", md_table, *extra, *figs, "", end])
     before, rest = text.split(start, 1)
     _, after = rest.split(end, 1)
-    readme.write_text(before + block + after)
+    write_text(readme, before + block + after)
 
 
 # ---------------------------------------------------------------------- command line

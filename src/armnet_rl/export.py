@@ -21,17 +21,30 @@ the run's PyTorch policy on ``N`` greedy episodes from the evaluation grid, see 
 """
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from torch import nn
+from torchrl.modules import QValueActor
 
-from .models import INPUT_SCALE, ArmNet
-from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
+from .agent import make_scene, make_train_env, run_scenario
+from .cli import exit_on_user_error
+from .deploy import ArmController
+from .envs import grid_starts
 from .errors import ConfigError
+from .evaluation import act_on_unfinished, select_starts
+from .files import atomic_path, write_json
+from .models import INPUT_SCALE, ArmNet
+from .netx_sim import NetxSim
+from .qnet import STEP_KEY, SigmaDeltaQNet
+from .reevaluate import load_run, trained_weights
+from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
 
 __all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
            "netx_scaling", "NETX_LAYERS", "NETX_MAX_VALUE_SCALE"]
@@ -67,9 +80,10 @@ def export_onnx(net: ArmNet, path: str | Path, opset: int = 17) -> Path:
     path = Path(path)
     model = _FramesToQ(net).eval()
     example = torch.zeros(2, net.in_channels, net.image_size, net.image_size, dtype=torch.uint8)
-    torch.onnx.export(model, (example,), str(path), input_names=["frames"], output_names=["q_values"],
-                      dynamic_axes={"frames": {0: "batch"}, "q_values": {0: "batch"}}, opset_version=opset,
-                      dynamo=False)
+    with atomic_path(path) as tmp:
+        torch.onnx.export(model, (example,), str(tmp), input_names=["frames"], output_names=["q_values"],
+                          dynamic_axes={"frames": {0: "batch"}, "q_values": {0: "batch"}}, opset_version=opset,
+                          dynamo=False)
     return path
 
 
@@ -159,8 +173,6 @@ def netx_reference(net: ArmNet, max_value_scale: float | None = None) -> ArmNet:
     already runs them: its copy computes the same). Fake-quantisation is switched off in the copy.
     """
     _check_netx(net)
-    import copy
-
     ref = copy.deepcopy(net)
     ref.quantize_weights = False  # its parameters are the file's values
     with torch.no_grad():
@@ -241,14 +253,12 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float | None = N
     file's weights, for a net trained in float.
     """
     _check_netx(net)
-    import h5py
-
     path = Path(path)
     max_value_scale = net.netx_value_scale if max_value_scale is None else max_value_scale
     scales = netx_scaling(net, max_value_scale)
     in_shape = (net.in_channels, net.image_size, net.image_size)
     th_in = _threshold(net.layers["input"].delta)
-    with h5py.File(path, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["armnet_format"] = "armnet_rl netx export 2"
         f.attrs["armnet_input_scale"] = INPUT_SCALE
         f.attrs["armnet_q_scale"] = scales["output"]["value_scale"]
@@ -324,14 +334,6 @@ def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[
     reset, PyTorch's Q-values)`` per step (``reset``: the policy started from the zero state at
     that frame), the episodes PyTorch centred, and ``{"episodes", "scenario", "max_len", "augment"}``.
     """
-    from omegaconf import OmegaConf
-    from torchrl.modules import QValueActor
-
-    from .agent import make_scene, make_train_env, run_scenario
-    from .envs import grid_starts
-    from .evaluation import _act_on_unfinished, select_starts
-    from .qnet import STEP_KEY, SigmaDeltaQNet
-
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ConfigError(f"check={episodes!r} is not valid: expected an integer >= 1 (episodes)")
     if not isinstance(qnet, SigmaDeltaQNet):
@@ -356,7 +358,7 @@ def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[
         td = env.reset()
         finished = torch.zeros(len(chunk), dtype=torch.bool)
         for _ in range(scenario.longest_episode):
-            td = _act_on_unfinished(actor, td, finished)
+            td = act_on_unfinished(actor, td, finished)
             obs = td["observation"].cpu().numpy()
             q = td["action_value"].cpu().double().numpy()
             # The module counts frames since its last reset: 1 where it started from zero.
@@ -399,8 +401,6 @@ def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) 
     centred), ``resets`` (state resets, episode starts and ``max_len`` resets together: more than
     ``episodes`` once an episode outlasts ``max_len``), ``peak_state_bits`` and the settings used.
     """
-    from .netx_sim import NetxSim
-
     recorded, centred, info = play_netx_episodes(cfg, qnet, episodes)
     n, scenario_name = info["episodes"], info["scenario"]
     sim = NetxSim(path)
@@ -456,15 +456,9 @@ def _parse(argv: list[str]) -> tuple[str, str, int | None]:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.export run=PATH netx [check=N]|onnx``: export a run's trained weights into the run."""
-    from .cli import exit_on_user_error
-
     argv = sys.argv[1:] if argv is None else argv
     with exit_on_user_error():
         run, fmt, episodes = _parse(argv)
-        from .deploy import ArmController
-        from .reevaluate import load_run, trained_weights
-        from .training import write_json
-
         run = Path(run)
         cfg, payload = load_run(run)
         weights, selected = trained_weights(run, cfg, payload, with_info=True)

@@ -3,12 +3,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
 from omegaconf import OmegaConf
 
+from . import agent as A
+from .checkpoints import load_checkpoint
 from .cli import _one_line
 from .config import Config, validate
-from .training import eval_summary, load_checkpoint, write_json
+from .envs import grid_starts
 from .errors import ConfigError, RunError
+from .evaluation import eval_summary, evaluate, evaluate_views, select_starts
+from .files import copy_file, save_torch, save_yaml, write_json
 
 GROUPS = {"env": ("env.scenario", ("far", "close")), "seq": ("seq.mode", ("fixed", "variable"))}
 
@@ -79,8 +84,6 @@ def trained_weights(run: Path, cfg, payload: dict, with_info: bool = False):
 
 
 def _load(best: Path) -> dict:
-    import torch
-
     try:
         data = torch.load(best, map_location="cpu", weights_only=False)
         data["model"]
@@ -93,34 +96,17 @@ def ship_policy(run: Path, dest: Path) -> Path:
     """Copy what a user needs to run a trained policy into ``dest``: ``.hydra/config.yaml``,
     ``checkpoints/best.pt`` (the weights the run reports on; no replay buffer, no optimiser) and
     ``eval.json``. ``evaluate.py``, ``python -m armnet_rl.deploy`` and ``ArmController`` load it."""
-    import shutil
-
-    import torch
-
     cfg, payload = load_run(run)
     weights, info = trained_weights(run, cfg, payload, with_info=True)
-    (dest / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (dest / ".hydra").mkdir(exist_ok=True)
     cfg.resume = False
-    tmp = dest / ".hydra" / ".config.yaml.tmp"
-    OmegaConf.save(cfg, tmp)
-    tmp.replace(dest / ".hydra" / "config.yaml")
-    tmp = dest / "checkpoints" / ".best.pt.tmp"
-    torch.save({"model": weights, "model_kind": cfg.model.kind, **info}, tmp)
-    tmp.replace(dest / "checkpoints" / "best.pt")
+    save_yaml(cfg, dest / ".hydra" / "config.yaml")
+    save_torch({"model": weights, "model_kind": cfg.model.kind, **info}, dest / "checkpoints" / "best.pt")
     if (run / "eval.json").is_file():
-        shutil.copyfile(run / "eval.json", dest / ".eval.json.tmp")
-        (dest / ".eval.json.tmp").replace(dest / "eval.json")
+        copy_file(run / "eval.json", dest / "eval.json")
     return dest
 
 
 def reevaluate(argv: list[str]) -> dict:
-    import torch
-
-    from . import agent as A
-    from .evaluation import evaluate, evaluate_views, select_starts
-    from .envs import grid_starts
-
     run, dotlist = parse_args(argv)
     cfg, payload = load_run(run, dotlist)
     scene = A.make_scene(cfg)

@@ -13,13 +13,18 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.resources
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+import platformdirs
+import yaml
+
 from .errors import ConfigError, MissingFileError
+from .files import atomic_path
 
 __all__ = ["PanelScene", "builtin_panel", "default_cache_dir", "read_image"]
 
@@ -166,15 +171,11 @@ def resolve_path(path: str | os.PathLike) -> Path:
     if not text.startswith("pkg://"):
         return Path(path)
     package, _, rest = text[len("pkg://"):].partition("/")
-    import importlib.util
-
     try:
-        spec = importlib.util.find_spec(package)
-    except (ImportError, ValueError):
-        spec = None
-    if spec is None or not spec.submodule_search_locations:
-        raise MissingFileError(f"{text!r}: no installed package {package!r} to find {rest!r} in")
-    return Path(list(spec.submodule_search_locations)[0]) / rest
+        root = importlib.resources.files(package)
+    except (ImportError, TypeError, ValueError):  # no such package, or a plain module
+        raise MissingFileError(f"{text!r}: no installed package {package!r} to find {rest!r} in") from None
+    return Path(str(root.joinpath(rest)))
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -196,8 +197,6 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
 
 def load_annotation(path: str | os.PathLike) -> dict:
     """Read and check an annotation YAML; returns keyword arguments for :class:`PanelScene`."""
-    import yaml
-
     path = resolve_path(path)
     if not path.is_file():
         raise MissingFileError(f"annotation file not found: {str(path)!r}")
@@ -235,8 +234,6 @@ def default_cache_dir() -> Path:
     env = os.environ.get("ARMNET_RL_CACHE")
     if env:
         return Path(env)
-    import platformdirs
-
     return Path(platformdirs.user_cache_dir("armnet_rl"))
 
 
@@ -292,10 +289,8 @@ def builtin_panel(
 
 def _save_atomic(path: Path, image: np.ndarray) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}.npy")
-        np.save(tmp, image)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.save(tmp, image)
     except OSError:
         pass  # a read-only cache only costs the next run the drawing time
 

@@ -8,11 +8,14 @@ Writes ``summary.csv`` and ``summary.md`` into DIR and prints the Markdown table
 from __future__ import annotations
 
 import csv
+import io
 import json
 import sys
 from pathlib import Path
 
 import yaml
+
+from .files import write_text
 
 COLUMNS = ["job", "status", "model", "seq", "env", "seed", "frames", "n_starts", "success_rate", "mean_error_cm",
            "lattice_limit_cm", "median_error_cm", "mean_steps", "synops_per_decision", "ann_macs_per_decision",
@@ -72,12 +75,13 @@ def main(argv: list[str] | None = None) -> int:
     if not rows:
         print(f"error: {str(root)!r} holds no runs (no .hydra/config.yaml or eval.json below it)", file=sys.stderr)
         return 2
-    with open(root / "summary.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+    out = io.StringIO()
+    w = csv.DictWriter(out, COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    write_text(root / "summary.csv", out.getvalue())
     md = to_markdown(rows)
-    (root / "summary.md").write_text(md)
+    write_text(root / "summary.md", md)
     print(md, end="")
     failed = sum(r["status"] != "ok" for r in rows)
     if failed:

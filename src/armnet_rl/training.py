@@ -3,19 +3,15 @@
 ``run(cfg, run_dir)`` is what ``python train.py`` calls. The loop is short on purpose; each
 part comes from a factory in :mod:`armnet_rl.agent`, one optimisation is ``Agent.update``.
 
-A run directory holds ``metrics.csv`` (one row per collector batch), ``checkpoints/last.pt``
-(written to a temporary file and renamed, with the replay buffer beside it), ``eval.json``
-and ``final_positions.png``. ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
+A run directory holds ``metrics.csv`` (one row per collector batch, :mod:`armnet_rl.metrics`),
+``checkpoints/last.pt`` with the replay buffer beside it (:mod:`armnet_rl.checkpoints`), ``eval.json``
+and ``final_positions.png``; every file is written atomically (:mod:`armnet_rl.files`). ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
 ``last.pt`` with the run's saved config; on the CPU it gives the same numbers as an
 uninterrupted run, to the frame.
 """
 from __future__ import annotations
 
-import csv
-import json
-import os
 import random
-import shutil
 import signal
 import sys
 import time
@@ -25,22 +21,19 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import OmegaConf
+from tqdm import tqdm
 
 from . import agent as A
-from .config import validate
 from .camera import Camera
+from .checkpoints import load_checkpoint, restore, save_checkpoint
+from .config import validate
 from .envs import grid_starts
-from .evaluation import evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
-from .errors import ConfigError, RunError, DivergedError
+from .errors import ConfigError, DivergedError
+from .evaluation import eval_summary, evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
+from .files import save_torch, save_yaml, write_json
+from .metrics import Metrics, batch_metrics
 
-__all__ = ["run", "RunError"]
-
-CHECKPOINT_VERSION = 1
-METRIC_FIELDS = [
-    "frames", "updates", "time_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
-    "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate", "lr",
-    "train_synops_per_frame", "synops_per_decision",
-]
+__all__ = ["run", "build", "collect", "Parts"]
 
 
 @dataclass
@@ -95,173 +88,6 @@ def collect(p: Parts, it, frames: int):
         p.egreedy.eps.copy_(annealed)
 
 
-# ---------------------------------------------------------------------- checkpoints
-def _task(env):
-    """The numpy task inside the TorchRL env (positions, step counts, start cursor)."""
-    return env.base_env._env.task
-
-
-def _vector_env(env):
-    return env.base_env._env
-
-
-def save_checkpoint(p: Parts, run_dir: Path, frames: int) -> Path:
-    """Write ``checkpoints/last.pt`` atomically (and the replay buffer beside it)."""
-    ckdir = run_dir / "checkpoints"
-    ckdir.mkdir(parents=True, exist_ok=True)
-    task, vec = _task(p.env), _vector_env(p.env)
-    payload = {
-        "version": CHECKPOINT_VERSION,
-        "model_kind": p.cfg.model.kind,
-        "seq": p.cfg.seq.mode,
-        "frames": frames,
-        "updates": p.agent.updates,
-        "config": OmegaConf.to_container(p.cfg, resolve=True),
-        "model": p.qnet.net.state_dict(),
-        "loss": p.agent.loss.state_dict(),
-        "optim": p.agent.optim.state_dict(),
-        "target_counter": p.agent.target.counter,
-        "egreedy": p.egreedy.state_dict(),
-        "collector": p.collector.state_dict(),
-        "carrier": p.collector._carrier.clone(),
-        "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
-                 "gains": task.gains.copy(), "moves": task.moves.copy(), "view": task.view.copy(),
-                 "rng": vec.np_random.bit_generator.state},
-        "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
-        "buffer_dir": None,
-        "best": p.best,
-    }
-    if p.cfg.train.checkpoint_buffer:
-        name = f"buffer-{frames}"
-        tmp = ckdir / f".{name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        p.agent.buffer.dumps(tmp)
-        shutil.rmtree(ckdir / name, ignore_errors=True)
-        os.replace(tmp, ckdir / name)
-        payload["buffer_dir"] = name
-    _save_atomic(payload, ckdir / "last.pt")
-    # Older buffers go only once last.pt points past them.
-    for old in ckdir.glob("buffer-*"):
-        if old.name != payload["buffer_dir"]:
-            shutil.rmtree(old, ignore_errors=True)
-    return ckdir / "last.pt"
-
-
-def _save_atomic(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: Path) -> dict:
-    if not path.is_file():
-        raise RunError(f"cannot resume: no checkpoint at {str(path)!r}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # a truncated or foreign file: say so in one line
-        raise RunError(f"cannot resume: {str(path)!r} is not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("version") != CHECKPOINT_VERSION:
-        raise RunError(f"cannot resume: {str(path)!r} is not an armnet_rl checkpoint of version {CHECKPOINT_VERSION}")
-    return payload
-
-
-def restore(p: Parts, payload: dict, run_dir: Path) -> int:
-    """Put a run back where ``payload`` was saved; returns the frames collected so far."""
-    if payload["model_kind"] != p.cfg.model.kind or payload["seq"] != p.cfg.seq.mode:
-        raise RunError(
-            f"checkpoint is of model={payload['model_kind']} seq={payload['seq']}, "
-            f"the config asks for model={p.cfg.model.kind} seq={p.cfg.seq.mode}"
-        )
-    p.agent.loss.load_state_dict(payload["loss"])
-    p.agent.optim.load_state_dict(payload["optim"])
-    p.agent.target.counter = payload["target_counter"]
-    p.agent.updates = payload["updates"]
-    p.egreedy.load_state_dict(payload["egreedy"])
-    p.collector.load_state_dict(payload["collector"])
-    p.collector._carrier = payload["carrier"]
-    task, vec = _task(p.env), _vector_env(p.env)
-    t = payload["task"]
-    task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
-    task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
-    task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
-    vec.np_random.bit_generator.state = t["rng"]
-    if payload["buffer_dir"]:
-        dump = run_dir / "checkpoints" / payload["buffer_dir"]
-        if not dump.is_dir():
-            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
-                           "deletes it once a run has finished): an exact resume needs it; start a new run instead")
-        p.agent.buffer.loads(dump)
-    p.best = payload.get("best")
-    r = payload["rng"]
-    torch.set_rng_state(r["torch"])
-    np.random.set_state(r["numpy"])
-    random.setstate(r["python"])
-    return payload["frames"]
-
-
-# ---------------------------------------------------------------------- metrics
-class Metrics:
-    """``metrics.csv`` (one row per collector batch) and, optionally, TorchRL's TensorBoard logger."""
-
-    def __init__(self, cfg, run_dir: Path, resume_frames: int | None):
-        self.path = run_dir / "metrics.csv"
-        self.enabled = cfg.logger != "none"
-        self.tb = None
-        if cfg.logger == "tensorboard":
-            from torchrl.record.loggers import get_logger
-
-            try:
-                self.tb = get_logger("tensorboard", logger_name=str(run_dir), experiment_name="tb")
-            except ImportError:
-                raise ConfigError("logger=tensorboard needs the tensorboard package: pip install tensorboard") from None
-        if not self.enabled:
-            return
-        rows = []
-        if resume_frames is not None and self.path.is_file():
-            # Rows written after the checkpoint by the interrupted run are dropped: they are redone.
-            with open(self.path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(float(r["frames"])) <= resume_frames]
-        with open(self.path, "w", newline="") as f:
-            w = csv.DictWriter(f, METRIC_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
-
-    def log(self, row: dict) -> None:
-        if self.tb is not None:
-            for k, v in row.items():
-                if k != "frames" and v is not None and v == v:
-                    self.tb.log_scalar(k, float(v), step=int(row["frames"]))
-        if self.enabled:
-            with open(self.path, "a", newline="") as f:
-                csv.DictWriter(f, METRIC_FIELDS).writerow({k: _fmt(row.get(k)) for k in METRIC_FIELDS})
-
-
-def _fmt(v):
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return v
-
-
-def batch_metrics(data) -> dict:
-    """Episode statistics of the episodes that ended in a collected batch, and the mean max-Q."""
-    nxt = data["next"]
-    done = nxt["done"].reshape(-1)
-    row = {"episodes": int(done.sum())}
-    if "action_value" in data.keys():
-        row["mean_q"] = float(data["action_value"].max(-1).values.mean())
-    if done.any():
-        row["episode_return"] = float(nxt["episode_reward"].reshape(-1)[done].mean())
-        row["train_success_rate"] = float(nxt["success"].reshape(-1)[done].float().mean())
-        row["train_final_distance_cm"] = float(nxt["distance_cm"].reshape(-1)[done].mean())
-    return row
-
-
 # ---------------------------------------------------------------------- the run
 class _Stop:
     """SIGINT/SIGTERM ask the loop to stop at the end of the current batch."""
@@ -296,7 +122,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         cfg = OmegaConf.merge(cfg, payload["config"])
         cfg.resume = True
         if (run_dir / ".hydra").is_dir():
-            OmegaConf.save(cfg, run_dir / ".hydra" / "config.yaml")
+            save_yaml(cfg, run_dir / ".hydra" / "config.yaml")
     validate(cfg)
     if cfg.model.motion_compensation and A.move_px(cfg) % 4:
         raise ConfigError(f"model.motion_compensation=true needs a move of a multiple of 4 px of the {cfg.env.obs_size} px "
@@ -400,8 +226,8 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
         selected = {"frames": int(p.best["frames"]), "rule": "best on validation starts",
                     "validation_success_rate": p.best["success_rate"],
                     "validation_mean_error_cm": p.best["mean_error_cm"]}
-        _save_atomic({"model": p.best["model"], **selected, "model_kind": cfg.model.kind},
-                     run_dir / "checkpoints" / "best.pt")
+        save_torch({"model": p.best["model"], **selected, "model_kind": cfg.model.kind},
+                   run_dir / "checkpoints" / "best.pt")
     t0 = time.perf_counter()
     res = evaluate(cfg, p.actor, p.qnet, p.scene, starts)
     summary = eval_summary(cfg, res, frames)
@@ -420,32 +246,6 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     return summary
 
 
-def eval_summary(cfg, res: dict, frames: int) -> dict:
-    out = {k: v for k, v in res.items() if k != "per_start"}
-    out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
-               threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
-               input_threshold=float(A.input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
-               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}", augment=cfg.env.augment,
-               eval_augment=cfg.eval.augment)
-    return out
-
-
-def write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-    tmp.replace(path)
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
 def _next_multiple(frames: int, every: int) -> int:
     if not every:
         return 1 << 62
@@ -455,6 +255,4 @@ def _next_multiple(frames: int, every: int) -> int:
 def _progress(cfg, total: int, start: int):
     if not cfg.progress:
         return None
-    from tqdm import tqdm
-
     return tqdm(total=total, initial=start, unit="frame", dynamic_ncols=True, desc=f"{cfg.model.kind}/{cfg.seq.mode}")

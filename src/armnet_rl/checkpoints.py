@@ -1,0 +1,119 @@
+"""Checkpoints: everything a run needs to continue exactly where it was.
+
+``checkpoints/last.pt`` holds the weights, the loss module (target network), the optimiser, the
+exploration and collector state, the collector's carried tensordict, the numpy task (positions,
+step counts, each episode's view and camera gains, the env's generator) and the three global
+generators (torch, numpy, Python). The replay buffer is dumped beside it as ``buffer-<frames>/``
+(TorchRL's ``ReplayBuffer.dumps``), and ``last.pt`` names it, so a kill between the two writes
+leaves the previous pair intact. ``p`` below is a run's ``training.Parts``.
+"""
+from __future__ import annotations
+
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from .errors import RunError
+from .files import atomic_dir, save_torch
+
+__all__ = ["CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "restore"]
+
+CHECKPOINT_VERSION = 1
+
+
+def _task(env):
+    """The numpy task inside the TorchRL env (positions, step counts, start cursor)."""
+    return env.base_env._env.task
+
+
+def _vector_env(env):
+    return env.base_env._env
+
+
+def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
+    """Write ``checkpoints/last.pt`` atomically (and the replay buffer beside it)."""
+    ckdir = run_dir / "checkpoints"
+    ckdir.mkdir(parents=True, exist_ok=True)
+    task, vec = _task(p.env), _vector_env(p.env)
+    payload = {
+        "version": CHECKPOINT_VERSION,
+        "model_kind": p.cfg.model.kind,
+        "seq": p.cfg.seq.mode,
+        "frames": frames,
+        "updates": p.agent.updates,
+        "config": OmegaConf.to_container(p.cfg, resolve=True),
+        "model": p.qnet.net.state_dict(),
+        "loss": p.agent.loss.state_dict(),
+        "optim": p.agent.optim.state_dict(),
+        "target_counter": p.agent.target.counter,
+        "egreedy": p.egreedy.state_dict(),
+        "collector": p.collector.state_dict(),
+        "carrier": p.collector._carrier.clone(),
+        "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
+                 "gains": task.gains.copy(), "moves": task.moves.copy(), "view": task.view.copy(),
+                 "rng": vec.np_random.bit_generator.state},
+        "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
+        "buffer_dir": None,
+        "best": p.best,
+    }
+    if p.cfg.train.checkpoint_buffer:
+        name = f"buffer-{frames}"
+        with atomic_dir(ckdir / name) as tmp:
+            p.agent.buffer.dumps(tmp)
+        payload["buffer_dir"] = name
+    save_torch(payload, ckdir / "last.pt")
+    # Older buffers go only once last.pt points past them.
+    for old in ckdir.glob("buffer-*"):
+        if old.name != payload["buffer_dir"]:
+            shutil.rmtree(old, ignore_errors=True)
+    return ckdir / "last.pt"
+
+
+def load_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise RunError(f"cannot resume: no checkpoint at {str(path)!r}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: say so in one line
+        raise RunError(f"cannot resume: {str(path)!r} is not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("version") != CHECKPOINT_VERSION:
+        raise RunError(f"cannot resume: {str(path)!r} is not an armnet_rl checkpoint of version {CHECKPOINT_VERSION}")
+    return payload
+
+
+def restore(p, payload: dict, run_dir: Path) -> int:
+    """Put a run back where ``payload`` was saved; returns the frames collected so far."""
+    if payload["model_kind"] != p.cfg.model.kind or payload["seq"] != p.cfg.seq.mode:
+        raise RunError(
+            f"checkpoint is of model={payload['model_kind']} seq={payload['seq']}, "
+            f"the config asks for model={p.cfg.model.kind} seq={p.cfg.seq.mode}"
+        )
+    p.agent.loss.load_state_dict(payload["loss"])
+    p.agent.optim.load_state_dict(payload["optim"])
+    p.agent.target.counter = payload["target_counter"]
+    p.agent.updates = payload["updates"]
+    p.egreedy.load_state_dict(payload["egreedy"])
+    p.collector.load_state_dict(payload["collector"])
+    p.collector._carrier = payload["carrier"]
+    task, vec = _task(p.env), _vector_env(p.env)
+    t = payload["task"]
+    task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
+    task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
+    task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
+    vec.np_random.bit_generator.state = t["rng"]
+    if payload["buffer_dir"]:
+        dump = run_dir / "checkpoints" / payload["buffer_dir"]
+        if not dump.is_dir():
+            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
+                           "deletes it once a run has finished): an exact resume needs it; start a new run instead")
+        p.agent.buffer.loads(dump)
+    p.best = payload.get("best")
+    r = payload["rng"]
+    torch.set_rng_state(r["torch"])
+    np.random.set_state(r["numpy"])
+    random.setstate(r["python"])
+    return payload["frames"]
