@@ -3,8 +3,12 @@
     python evaluate.py run=outputs/<run>                      # as it was trained
     python evaluate.py run=outputs/<run> seq=variable         # a fixed-mode model in variable mode
     python evaluate.py run=outputs/<run> env=close eval.starts=500
+    python evaluate.py run=outputs/<run> env=varying        # the group file, scene.px_per_cm included
+    python evaluate.py --help
 
-Any other ``key=value`` overrides the run's saved config (e.g. ``model.threshold=0.25``).
+Overrides take Hydra's syntax, as train.py does, and apply to the run's saved config: a group
+(``env=``, ``seq=``) sets the keys of its ``conf/`` file, ``key=value`` one key (e.g.
+``model.threshold=0.25``); see ``armnet_rl/overrides.py``.
 Writes ``eval_<env>_<seq>.json`` into the run dir (``eval_<env>_<seq>_faults.json`` with
 ``eval.augment=faults``). Bad input exits with code 2.
 """
@@ -13,11 +17,14 @@ from __future__ import annotations
 import sys
 
 from armnet_rl.cli import exit_on_user_error
+from armnet_rl.overrides import help_text
+from armnet_rl.reevaluate import reevaluate
 
 
 def main(argv: list[str]) -> int:
-    from armnet_rl.reevaluate import reevaluate
-
+    if argv and argv[0] in ("-h", "--help"):
+        print(help_text("python evaluate.py", {"run": "PATH"}))
+        return 0
     result = reevaluate(argv)
     rows = [
         ("run", result["run"]), ("model / seq / env", f"{result['model']} / {result['seq']} / {result['env']}"),

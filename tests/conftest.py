@@ -1,15 +1,27 @@
-"""Shared fixtures: scenes are built once per test session."""
+"""Shared fixtures: scenes are built once per test session.
+
+Every test process, and every process it starts (``train.py`` through ``subprocess``), runs torch
+on one thread: ``make test`` runs two pytest workers on the two cores (pytest-xdist), and one
+thread everywhere makes the float results, and so the golden runs below, the same on any core count.
+"""
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
-import cv2
-import pytest
-import yaml
+os.environ["OMP_NUM_THREADS"] = "1"  # inherited by subprocesses; before torch is imported
+os.environ["MKL_NUM_THREADS"] = "1"
 
-from armnet_rl.scene import builtin_panel
+import cv2  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+import yaml  # noqa: E402
+
+from armnet_rl.scene import builtin_panel  # noqa: E402
+
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
@@ -37,7 +49,7 @@ def photo(tmp_path_factory):
 
 # ---------------------------------------------------------------- golden runs
 # A run with a fixed seed must give the same eval.json before and after a refactor. These files
-# hold such runs' results, written on a 2-core AMD EPYC (torch 2.14.1, CPU). Rewrite them only when a
+# hold such runs' results, written on a 2-core AMD EPYC (torch 2.14.1, CPU, one thread). Rewrite them only when a
 # change is meant to alter what a run computes: ARMNET_RL_WRITE_GOLDEN=1 pytest tests/test_training.py
 GOLDEN = Path(__file__).parent / "golden"
 # Wall-clock times and the per-run photo path differ between two runs of the same seed.
@@ -45,31 +57,33 @@ _NOT_COMPARED = {"train_time_s", "eval_time_s", "scene"}
 
 
 def assert_matches_golden(name: str, result: dict) -> None:
-    """``result`` (an eval.json) equals ``tests/golden/<name>.json``, floats to 9 significant digits."""
+    """``result`` (an eval.json) equals ``tests/golden/<name>.json``: counts and strings exactly,
+    floats to 1e-6 relative (another CPU's kernels may round the last bits differently)."""
     got = {k: v for k, v in json.loads(json.dumps(result)).items() if k not in _NOT_COMPARED}
     path = GOLDEN / f"{name}.json"
     if os.environ.get("ARMNET_RL_WRITE_GOLDEN") == "1":
         path.parent.mkdir(exist_ok=True)
         path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
-    want = json.loads(path.read_text())
-    if _flat(got) != _flat(want):
-        _diff(got, want)
+    g, w = dict(_flat(got)), dict(_flat(json.loads(path.read_text())))
+    bad = [f"{k}: {g.get(k, '<missing>')!r} != golden {w.get(k, '<missing>')!r}"
+           for k in sorted(set(g) | set(w)) if k not in g or k not in w or not _same(g[k], w[k])]
+    assert not bad, "the run differs from its golden eval.json:\n  " + "\n  ".join(bad[:20])
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and (
+            math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12) or (math.isnan(a) and math.isnan(b)))
+    return a == b
 
 
 def _flat(d, prefix=""):
-    """The nested dict as sorted (key path, value) pairs, floats as text to 9 significant digits."""
+    """The nested dict/list as (key path, value) pairs."""
     out = []
-    for k, v in sorted(d.items()) if isinstance(d, dict) else enumerate(d):
+    for k, v in d.items() if isinstance(d, dict) else enumerate(d):
         key = f"{prefix}.{k}" if prefix else str(k)
         if isinstance(v, (dict, list)):
             out += _flat(v, key)
         else:
-            out.append((key, f"{v:.9g}" if isinstance(v, float) else v))  # as text: nan equals nan
+            out.append((key, v))
     return out
-
-
-def _diff(got, want):
-    g, w = dict(_flat(got)), dict(_flat(want))
-    bad = [f"{k}: {g.get(k, '<missing>')!r} != golden {w.get(k, '<missing>')!r}"
-           for k in sorted(set(g) | set(w)) if g.get(k, object()) != w.get(k, object())]
-    raise AssertionError("the run differs from its golden eval.json:\n  " + "\n  ".join(bad[:20]))

@@ -122,9 +122,11 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
     report = json.loads((trained_run / "robot_protocol.json").read_text())
     assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
     assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and "not a directory" in r.stderr
+    for args, message in ((["run=/nonexistent"], "not a directory"), ([f"run={trained_run}", "starts=x"], "starts='x' is not valid"),
+                          ([f"run={trained_run}", "env.nonsense=1"], "env.nonsense=1 is not valid: Key 'nonsense'")):
+        r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", *args], cwd=ROOT, capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
 
 def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():

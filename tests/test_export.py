@@ -368,7 +368,7 @@ def test_export_cli(tmp_path, capsys):
     (tmp_path / "checkpoints").mkdir()
     torch.save({"version": CHECKPOINT_VERSION, "config": OmegaConf.to_container(cfg, resolve=True), "frames": 0,
                 "model": net.state_dict(), "model_kind": "sigma_delta", "seq": "fixed"}, tmp_path / "checkpoints" / "last.pt")
-    assert main([f"run={tmp_path}", "netx"]) == 0
+    assert main([f"run={tmp_path}", "format=netx"]) == 0
     assert NetxSim(tmp_path / "armnet_netx.h5").step(np.zeros((3, 40, 40), np.uint8)).shape == (4,)
     capsys.readouterr()
     # A TanH run (the paper's net) is refused before any check, and writes nothing.
@@ -377,12 +377,15 @@ def test_export_cli(tmp_path, capsys):
     torch.save({"version": CHECKPOINT_VERSION, "config": OmegaConf.to_container(make_cfg("model=sigma_delta", "eval.select_best=false"), resolve=True),
                 "frames": 0, "model": ArmNet("sigma_delta").state_dict(), "model_kind": "sigma_delta", "seq": "fixed"},
                tanh / "checkpoints" / "last.pt")
-    for argv, message in (([f"run={tmp_path}", "onnx"], "kind='ann'"), ([f"run={tmp_path}"], "expected run=PATH and one of"),
-                          (["run=/nonexistent", "netx"], "not a directory"),
-                          ([f"run={tmp_path}", "onnx", "check"], "check is for netx"),
-                          ([f"run={tmp_path}", "netx", "check=0"], "check=0 is not valid"),
-                          ([f"run={tmp_path}", "netx", "check=5", "check=6"], "expected run=PATH and one of"),
-                          ([f"run={tanh}", "netx", "check=5"], "dense_activation='relu'")):
+    for argv, message in (([f"run={tmp_path}", "format=onnx"], "kind='ann'"),
+                          ([f"run={tmp_path}"], "expected run=PATH and format=netx or format=onnx"),
+                          ([f"run={tmp_path}", "netx"], "argument 'netx' is not valid: expected key=value"),
+                          (["run=/nonexistent", "format=netx"], "not a directory"),
+                          ([f"run={tmp_path}", "format=onnx", "check=5"], "check=5 is for format=netx"),
+                          ([f"run={tmp_path}", "format=netx", "check=0"], "check=0 is not valid"),
+                          ([f"run={tmp_path}", "format=netx", "check=5", "check=6"], "check= is given twice"),
+                          ([f"run={tmp_path}", "format=netx", "model=ann"], "model=ann cannot change"),
+                          ([f"run={tanh}", "format=netx", "check=5"], "dense_activation='relu'")):
         with pytest.raises(SystemExit) as exc:
             main(argv)
         err = capsys.readouterr().err
@@ -406,7 +409,7 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     try:
         run(make_cfg("model=sigma_delta_netx", "seq=variable", "train.frames=160", *SMALL, *photo), tmp_path)
         capsys.readouterr()
-        assert main([f"run={tmp_path}", "netx", "check=40"]) == 0
+        assert main([f"run={tmp_path}", "format=netx", "check=40"]) == 0
     finally:
         torch.set_num_threads(threads)
     out = capsys.readouterr().out

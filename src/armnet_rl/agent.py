@@ -51,9 +51,9 @@ from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import Scenario, make_env, scenario_from
+from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
-from .errors import DivergedError
 
 __all__ = [
     "Agent",

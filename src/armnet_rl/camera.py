@@ -19,8 +19,8 @@ import weakref
 import cv2
 import numpy as np
 
-from .scene import PanelScene
 from .errors import ConfigError
+from .scene import PanelScene
 
 __all__ = ["Camera"]
 

@@ -29,6 +29,7 @@ from .cli import _one_line, exit_on_user_error
 from .errors import ConfigError, RunError
 from .events import EventDrivenArmNet
 from .files import save_figure, write_json
+from .overrides import help_text, split_args
 from .reevaluate import load_run, trained_weights
 from .scene import PanelScene
 from .sdnn import NO_MOVE
@@ -91,8 +92,8 @@ class ArmController:
     """
 
     def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu",
-                 engine: str = "auto"):
-        cfg, payload = load_run(Path(run))
+                 engine: str = "auto", overrides: list[str] | None = None):
+        cfg, payload = load_run(Path(run), overrides)
         self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device, engine)
 
     @classmethod
@@ -318,18 +319,21 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10]``."""
+    """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0] [overrides]``:
+    the robot protocol in simulation (``seed``: the camera faults' generator)."""
     argv = sys.argv[1:] if argv is None else argv
-    args = dict(a.split("=", 1) for a in argv if "=" in a)
-    bad = [a for a in argv if "=" not in a] + [k for k in args if k not in ("run", "starts", "max_steps", "seed")]
-    if bad or "run" not in args:
-        print("error: usage: python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0]", file=sys.stderr)
-        return 2
+    own = {"run": None, "starts": 8, "max_steps": 10, "seed": 0}
+    if argv and argv[0] in ("-h", "--help"):
+        print(help_text("python -m armnet_rl.deploy", {k: v for k, v in own.items() if k != "run"}))
+        return 0
     with exit_on_user_error():
-        n, max_steps, seed = (_int_arg(args, k, d) for k, d in (("starts", 8), ("max_steps", 10), ("seed", 0)))
+        args, overrides = split_args(argv, own)
+        if args["run"] is None:
+            raise ConfigError("missing run=PATH: the run directory whose policy runs the protocol")
+        n, max_steps, seed = (_int_arg(args, k) for k in ("starts", "max_steps", "seed"))
         if n < 1:
             raise ConfigError(f"starts={n} is not valid: expected an integer >= 1")
-        controller = ArmController(args["run"], max_steps=max_steps)
+        controller = ArmController(args["run"], max_steps=max_steps, overrides=overrides)
         scene = make_scene(controller.cfg)  # e.g. a run trained on a photo that has moved since
     starts = edge_starts(scene, n)
     out = {}
@@ -349,9 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _int_arg(args: dict, key: str, default: int) -> int:
+def _int_arg(args: dict, key: str) -> int:
     try:
-        return int(args.get(key, default))
+        return int(args[key])
     except ValueError:
         raise ConfigError(f"{key}={args[key]!r} is not valid: expected an integer") from None
 

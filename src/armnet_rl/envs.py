@@ -25,8 +25,8 @@ from gymnasium.vector.utils import batch_space
 
 from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .camera import Camera
-from .scene import PanelScene, builtin_panel
 from .errors import ConfigError
+from .scene import PanelScene, builtin_panel
 
 __all__ = [
     "ACTIONS",

@@ -30,9 +30,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .errors import ConfigError
 from .models import SYNAPSES, ArmNet
 from .sdnn import NO_MOVE, Conv, Delta
-from .errors import ConfigError
 
 __all__ = ["EventDrivenArmNet"]
 

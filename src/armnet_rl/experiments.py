@@ -230,7 +230,7 @@ def run_netx_check(out: Path, suite: str, dry_run: bool, episodes: int = 200) ->
     d = out / suite / NETX_ROW / "s0"
     if not (d / "eval.json").is_file() or (d / "netx_check.json").is_file():
         return 0
-    cmd = [sys.executable, "-m", "armnet_rl.export", f"run={d}", "netx", f"check={episodes}"]
+    cmd = [sys.executable, "-m", "armnet_rl.export", f"run={d}", "format=netx", f"check={episodes}"]
     print(" ".join(cmd), flush=True)
     if dry_run:
         return 0
@@ -243,7 +243,7 @@ def netx_text(out: Path, suite: str) -> list[str]:
     if not f.is_file():
         return []
     c = json.loads(f.read_text())
-    return [f"Export to Lava-DL netx (`python -m armnet_rl.export run=... netx check={c['episodes']}`, row "
+    return [f"Export to Lava-DL netx (`python -m armnet_rl.export run=... format=netx check={c['episodes']}`, row "
             f"{NETX_ROW}, seed 0): on {c['episodes']} greedy episodes ({c['steps']} steps) of the trained policy "
             f"the numpy fixed-point simulator of the exported file took the PyTorch model's action on "
             f"{c['agreement']:.2%} of the steps (max |dQ| {c['max_abs_q_diff']:.3g}, median {c['median_abs_q_diff']:.3g}, "

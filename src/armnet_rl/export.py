@@ -42,6 +42,7 @@ from .evaluation import act_on_unfinished, select_starts
 from .files import atomic_path, write_json
 from .models import INPUT_SCALE, ArmNet
 from .netx_sim import NetxSim
+from .overrides import help_text, split_args
 from .qnet import STEP_KEY, SigmaDeltaQNet
 from .reevaluate import load_run, trained_weights
 from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
@@ -433,34 +434,35 @@ def check_netx_run(cfg, qnet, path: str | Path, episodes: int = CHECK_EPISODES) 
 
 
 # ------------------------------------------------------------------------------ CLI
-USAGE = "expected run=PATH and one of netx, onnx (netx: optionally check=N or check)"
+FORMATS = ("netx", "onnx")
 
 
-def _parse(argv: list[str]) -> tuple[str, str, int | None]:
-    """``run=PATH``, the format, and the check's episodes (None: no check)."""
-    runs = [a.split("=", 1)[1] for a in argv if a.startswith("run=")]
-    checks = [a for a in argv if a == "check" or a.startswith("check=")]
-    formats = [a for a in argv if not a.startswith("run=") and a not in checks]
-    if len(runs) != 1 or len(formats) != 1 or formats[0] not in ("netx", "onnx") or len(checks) > 1:
-        raise ConfigError(f"arguments {argv} are not valid: {USAGE}")
+def _parse(argv: list[str]) -> tuple[Path, str, int | None, list[str]]:
+    """``run=PATH``, ``format=``, the check's episodes (None: no check) and the config overrides."""
+    own, overrides = split_args(argv, {"run": None, "format": None, "check": None})
+    if own["run"] is None or own["format"] not in FORMATS:
+        raise ConfigError(f"arguments {argv} are not valid: expected run=PATH and format=netx or format=onnx")
     episodes = None
-    if checks:
-        if formats[0] != "netx":
-            raise ConfigError(f"{checks[0]} is for netx: the check runs the netx file in armnet_rl.netx_sim")
-        value = checks[0].partition("=")[2] or str(CHECK_EPISODES)
-        if not value.isdigit() or int(value) < 1:
-            raise ConfigError(f"{checks[0]} is not valid: expected check=N, N an integer >= 1 (episodes)")
-        episodes = int(value)
-    return runs[0], formats[0], episodes
+    if own["check"] is not None:
+        if own["format"] != "netx":
+            raise ConfigError(f"check={own['check']} is for format=netx: the check runs the netx file in armnet_rl.netx_sim")
+        if not own["check"].isdigit() or int(own["check"]) < 1:
+            raise ConfigError(f"check={own['check']} is not valid: expected check=N, N an integer >= 1 (episodes)")
+        episodes = int(own["check"])
+    return Path(own["run"]), own["format"], episodes, overrides
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m armnet_rl.export run=PATH netx [check=N]|onnx``: export a run's trained weights into the run."""
+    """``python -m armnet_rl.export run=PATH format=netx [check=N]`` or ``format=onnx``, with config
+    overrides: export a run's trained weights into the run (and check the netx file on N episodes)."""
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("-h", "--help"):
+        print(help_text("python -m armnet_rl.export", {"format": "netx|onnx", "check": f"N (netx; e.g. {CHECK_EPISODES})"},
+                        required=("format",)))
+        return 0
     with exit_on_user_error():
-        run, fmt, episodes = _parse(argv)
-        run = Path(run)
-        cfg, payload = load_run(run)
+        run, fmt, episodes, overrides = _parse(argv)
+        cfg, payload = load_run(run, overrides)
         weights, selected = trained_weights(run, cfg, payload, with_info=True)
         controller = ArmController.from_weights(cfg, weights)  # RunError if the weights do not fit
         net = controller.qnet.net

@@ -59,9 +59,9 @@ from torchrl.data import Unbounded
 from torchrl.envs.transforms import TensorDictPrimer
 from torchrl.modules import recurrent_mode
 
+from .errors import ConfigError
 from .models import KINDS, ArmNet
 from .sdnn import NETX_MAX_VALUE_SCALE, NO_MOVE, ActivityCounter, EventCost
-from .errors import ConfigError
 
 SEQS = ("fixed", "variable")
 MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)

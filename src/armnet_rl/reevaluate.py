@@ -14,38 +14,19 @@ from .envs import grid_starts
 from .errors import ConfigError, RunError
 from .evaluation import eval_summary, evaluate, evaluate_views, select_starts
 from .files import copy_file, save_torch, save_yaml, write_json
-
-GROUPS = {"env": ("env.scenario", ("far", "close")), "seq": ("seq.mode", ("fixed", "variable"))}
+from .overrides import apply_overrides, split_args
 
 
 def parse_args(argv: list[str]) -> tuple[Path, list[str]]:
-    """``run=PATH`` plus overrides; ``env=``/``seq=`` pick the group as in ``train.py``."""
-    run, dotlist = None, []
-    for arg in argv:
-        if "=" not in arg:
-            raise ConfigError(f"argument {arg!r} is not valid: expected key=value (run=PATH, env=far|close, seq=fixed|variable)")
-        key, value = arg.split("=", 1)
-        if key == "run":
-            run = Path(value)
-        elif key in GROUPS:
-            target, options = GROUPS[key]
-            if value not in options:
-                raise ConfigError(f"{key}={value!r} is not valid: expected one of {', '.join(options)}")
-            dotlist.append(f"{target}={value}")
-        elif key == "model":
-            raise ConfigError("model= cannot change: a run is evaluated with the model kind it was trained as")
-        elif key in ("model.kind", "model.dense_activation", "model.quantize_weights", "model.netx_value_scale"):
-            # The weights were trained for one kind and activation; another would load them silently.
-            raise ConfigError(f"{key}= cannot change: a run is evaluated with the model it was trained as")
-        else:
-            dotlist.append(arg)
-    if run is None:
+    """``run=PATH`` and the config overrides (Hydra syntax, :mod:`armnet_rl.overrides`)."""
+    own, overrides = split_args(argv, {"run": None})
+    if own["run"] is None:
         raise ConfigError("missing run=PATH: the run directory to evaluate")
-    return run, dotlist
+    return Path(own["run"]), overrides
 
 
-def load_run(run: Path, dotlist: list[str] | None = None):
-    """The run's config (with overrides) and its checkpoint."""
+def load_run(run: Path, overrides: list[str] | None = None):
+    """The run's config, with Hydra ``overrides`` (``env=close``, ``eval.starts=500``), and its checkpoint."""
     if not run.is_dir():
         raise RunError(f"run={str(run)!r} is not a directory")
     ckpt, best, saved = run / "checkpoints" / "last.pt", run / "checkpoints" / "best.pt", run / ".hydra" / "config.yaml"
@@ -59,12 +40,7 @@ def load_run(run: Path, dotlist: list[str] | None = None):
     else:
         raise RunError(f"run={str(run)!r} is not a run directory: it has no checkpoints/last.pt "
                        "(nor a shipped policy's checkpoints/best.pt and .hydra/config.yaml)")
-    cfg = OmegaConf.merge(OmegaConf.structured(Config), config)
-    if dotlist:
-        try:
-            cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(dotlist))
-        except Exception as exc:
-            raise ConfigError(f"override {dotlist} is not valid: {str(exc).splitlines()[0]}") from None
+    cfg = apply_overrides(OmegaConf.merge(OmegaConf.structured(Config), config), overrides or [])
     validate(cfg)
     return cfg, payload
 
@@ -107,8 +83,8 @@ def ship_policy(run: Path, dest: Path) -> Path:
 
 
 def reevaluate(argv: list[str]) -> dict:
-    run, dotlist = parse_args(argv)
-    cfg, payload = load_run(run, dotlist)
+    run, overrides = parse_args(argv)
+    cfg, payload = load_run(run, overrides)
     scene = A.make_scene(cfg)
     probe = A.make_train_env(cfg, scene, num_envs=1)
     actor, qnet = A.make_actor(cfg, probe.action_spec)

@@ -28,8 +28,8 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
-from ..qnet import make_qnet
 from ..errors import ConfigError, MissingFileError
+from ..qnet import make_qnet
 
 
 def _median_ms(fn, repeats: int, warmup: int = 10) -> float:
