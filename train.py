@@ -17,21 +17,24 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 
 from armnet_rl.cli import exit_on_user_error
-from armnet_rl.config import register
+from armnet_rl.config import register, validate
 
 register()
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg) -> None:
-    from armnet_rl.training import run
-
     hc = HydraConfig.get()
     job_dir = hc.runtime.output_dir if hc.mode == RunMode.MULTIRUN else None
     if job_dir is not None:
         (Path(job_dir) / "FAILED").unlink(missing_ok=True)  # from an earlier try of this sweep
     summary = None
     with exit_on_user_error(job_dir=job_dir):
+        if not cfg.resume:  # (a resume validates the run's saved config instead)
+            validate(cfg)
+        # Imported only now, so that a bad value fails in a second, before TorchRL loads (~5 s).
+        from armnet_rl.training import run
+
         summary = run(cfg, hc.runtime.output_dir)
     if summary:
         print(
