@@ -100,7 +100,7 @@ SUITES: dict[str, list[Row]] = {
         # The chosen recipe (robot_mc_stored_l1) unchanged in the close view (20 cm, 4992 starts).
         Row("close_robot_mc_stored_l1", "robot_close",
             "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
-            overrides=_STORED_MC + _L1),
+            overrides=_STORED_MC + _L1, seeds=(0, 1, 2)),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
         # netx neurons cannot shift their state, so no motion compensation.
         Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
