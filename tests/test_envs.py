@@ -7,7 +7,8 @@ import pytest
 import torch
 
 import armnet_rl  # noqa: F401  (importing registers the env)
-from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env, scenario_from
+from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env
+from armnet_rl.task import scenario_from
 
 UP, DOWN, LEFT, RIGHT = range(4)
 

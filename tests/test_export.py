@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from armnet_rl.camera import Camera
-from armnet_rl.envs import PanelTask, scenario_from
+from armnet_rl.task import PanelTask, scenario_from
 from armnet_rl.export import (NETX_LAYERS, NETX_MAX_VALUE_SCALE, check_onnx, export_netx, export_onnx, main,
                               netx_reference, netx_scaling)
 from armnet_rl.models import ArmNet

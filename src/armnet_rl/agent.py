@@ -50,10 +50,11 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPriorit
 from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from .envs import Scenario, make_env, scenario_from
+from .envs import make_env
 from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .scene import PanelScene, builtin_panel
+from .task import Scenario, scenario_from
 
 __all__ = [
     "Agent",

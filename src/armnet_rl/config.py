@@ -43,7 +43,7 @@ class EnvConfig:
     num_envs: int = 16  # envs stepped together by the collector
     obs_size: int = 40
     grey: bool = False
-    # None: the scenario's default (see armnet_rl.envs.Scenario).
+    # None: the scenario's default (see armnet_rl.task.Scenario).
     step_cm: Optional[float] = None
     success_radius_cm: Optional[float] = None
     max_steps: Optional[int] = None

@@ -1,8 +1,5 @@
-"""The panel-centring task as Gymnasium environments and as the TorchRL env used for training.
-
-The arm's camera looks at a :class:`~armnet_rl.scene.PanelScene`; each action moves the view
-centre ``p`` by one step up, down, left or right; the episode ends when ``p`` is within the
-success radius of the target, when ``p`` leaves the panel, or at the step limit.
+"""The panel-centring task (:mod:`armnet_rl.task`) as Gymnasium environments and as the TorchRL
+env used for training.
 
 * :class:`PanelCenteringEnv`: one env (``gymnasium.make("armnet_rl/PanelCentering-v0")``).
 * :class:`PanelCenteringVectorEnv`: N envs stepped in one numpy call.
@@ -13,368 +10,24 @@ one), so N single envs and one vector env of N give the same numbers bit for bit
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
+from torchrl.data import Unbounded
+from torchrl.envs import CatFrames, InitTracker, RewardSum, StepCounter, TransformedEnv, UnsqueezeTransform
+from torchrl.envs.gym_like import default_info_dict_reader
+from torchrl.envs.libs.gym import GymWrapper
 
-from .augment import PRESETS, CameraFaults, apply, draw_gains
-from .camera import Camera
 from .errors import ConfigError
-from .scene import PanelScene, builtin_panel
+from .scene import PanelScene
+from .task import PanelTask, Scenario, build_task
 
-__all__ = [
-    "ACTIONS",
-    "SCENARIOS",
-    "Scenario",
-    "PanelTask",
-    "PanelCenteringEnv",
-    "PanelCenteringVectorEnv",
-    "make_env",
-    "scenario_from",
-]
-
-#: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
-#: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step.
-ACTIONS = ("up", "down", "left", "right")
-FINE_ACTIONS = ACTIONS + ("fine up", "fine down", "fine left", "fine right")
-_MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One camera set-up of the paper and the episode rules that go with it.
-
-    Attributes:
-        name: label.
-        view_cm: side of the square camera view on the panel (cm).
-        distance_cm: camera-to-panel distance the view corresponds to (cm; informative).
-        step_cm: how far one action moves the view centre (cm). The defaults are a tenth of
-            the view, i.e. 4 px of the 40 px observation, so one move shifts the picture by a
-            whole number of pixels. Moves put ``p`` on a lattice of spacing ``step_cm``
-            through the start, so the best final error of a start is its lattice's distance
-            to the target: 0.383 x step on average (1.53 cm for 4 cm), which is the paper's
-            far-view 1.6 cm.
-        success_radius_cm: the episode succeeds when the distance to the target is below this.
-            The defaults (3 cm far, 1.5 cm close) are just above ``step / sqrt(2)``, the
-            largest distance from a target to the nearest point of any lattice, so every
-            start can succeed.
-        max_steps: step limit (truncation).
-        grid_spacing_cm: spacing of the evaluation grid of starts (cm), or None to use
-            ``grid_shape``. Far: 1 cm gives the paper's 68 x 54 = 3672 starts.
-        grid_shape: ``(nx, ny)`` of the evaluation grid when no spacing is given. Close:
-            (78, 64) = the paper's 4992 starts (the paper gives only the count; 78 x 64 is the
-            near-square grid with it, about 0.87 x 0.84 cm on the built-in panel).
-        final_reward_scale: weight of the final reward ``scale * clip(1 - d_final / radius, -1, 1)``:
-            ``+scale`` for ending on the target, 0 at the success radius, negative and
-            proportional to the distance beyond it, down to ``-scale`` at twice the radius
-            (bounded, so that one far failure does not swamp the Q-targets). A bonus of this size (default 5, five
-            moves' worth) is what makes entering the radius clearly better than circling
-            just outside it, which the +1/-1 move rewards alone pay almost as well.
-        fine_step_cm: the optional fine action set: four more actions that move by this step
-            (cm), so that the view can be placed between the points of the coarse lattice. A
-            move's +1/-1 reward is scaled by its length over ``step_cm``, so that a fine move
-            pays no more per cm than a coarse one. None: the paper's four moves.
-        views_cm: varying distance: each episode draws its view side uniformly from these
-            (cm), and its step, success radius and step limit scale with it (step and radius
-            in proportion to the view, the step limit inversely), so that an episode at view
-            ``v`` plays like this scenario at ``v``. None: every episode uses ``view_cm``.
-        success_reward: a bonus added when the episode succeeds (default 10). Without it,
-            entering the radius near its edge pays almost nothing more than a two-move detour
-            (a gap of about 0.2 in Q), and greedy policies circled just outside the radius:
-            the ANN's validation success swung between 23% and 84%; with it, 99.6% of the
-            grid (see README, Training).
-    """
-
-    name: str
-    view_cm: float
-    distance_cm: float
-    step_cm: float
-    success_radius_cm: float
-    max_steps: int
-    grid_spacing_cm: float | None = 1.0
-    grid_shape: tuple[int, int] | None = None
-    final_reward_scale: float = 5.0
-    success_reward: float = 10.0
-    views_cm: tuple[float, ...] | None = None
-    fine_step_cm: float | None = None
-
-    @property
-    def n_actions(self) -> int:
-        return 4 if self.fine_step_cm is None else 8
-
-    def action_step_cm(self, action: int) -> float:
-        """How far ``action`` moves the view (cm), in the direction ``ACTIONS[action % 4]``."""
-        return self.step_cm if action < 4 else self.fine_step_cm
-
-    def at_view(self, view_cm: float) -> "Scenario":
-        """This scenario played at one view side ``view_cm`` (cm): step and success radius in
-        proportion to the view, step limit inversely; no varying views."""
-        k = float(view_cm) / self.view_cm
-        return replace(self, name=f"{self.name}@{view_cm:g}cm", view_cm=float(view_cm), distance_cm=self.distance_cm * k,
-                       step_cm=self.step_cm * k, success_radius_cm=self.success_radius_cm * k,
-                       max_steps=max(1, round(self.max_steps / k)), views_cm=None,
-                       fine_step_cm=None if self.fine_step_cm is None else self.fine_step_cm * k)
-
-    @property
-    def longest_episode(self) -> int:
-        """The largest step limit over the views (the step limit without varying views)."""
-        views = self.views_cm or (self.view_cm,)
-        return max(max(1, round(self.max_steps * self.view_cm / v)) for v in views)
-
-    def __post_init__(self) -> None:
-        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale", "success_reward"):
-            v = getattr(self, name)
-            low = 0 if name in ("final_reward_scale", "success_reward") else None  # 0 turns the term off
-            bad = isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-            if bad or (v < 0 if low == 0 else v <= 0):
-                bound = ">= 0" if low == 0 else "> 0"
-                raise ConfigError(f"scenario {self.name!r}: {name} must be a number {bound}, got {v!r}")
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise ConfigError(f"scenario {self.name!r}: max_steps must be an integer >= 1, got {self.max_steps!r}")
-        if self.grid_spacing_cm is None and self.grid_shape is None:
-            raise ConfigError(f"scenario {self.name!r}: give grid_spacing_cm or grid_shape")
-        if self.grid_spacing_cm is not None and not self.grid_spacing_cm > 0:
-            raise ConfigError(f"scenario {self.name!r}: grid_spacing_cm must be > 0, got {self.grid_spacing_cm!r}")
-        if self.fine_step_cm is not None:
-            f = self.fine_step_cm
-            if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < self.step_cm:
-                raise ConfigError(f"scenario {self.name!r}: fine_step_cm must be a number in (0, step_cm={self.step_cm:g}), got {f!r}")
-        if self.views_cm is not None:
-            views = tuple(self.views_cm)
-            if not views or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in views):
-                raise ConfigError(f"scenario {self.name!r}: views_cm must be a non-empty list of numbers > 0, got {self.views_cm!r}")
-            object.__setattr__(self, "views_cm", tuple(float(v) for v in views))
-        if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
-            raise ConfigError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
-
-
-SCENARIOS: dict[str, Scenario] = {
-    "far": Scenario("far", view_cm=40.0, distance_cm=50.0, step_cm=4.0, success_radius_cm=3.0, max_steps=50),
-    "close": Scenario(
-        "close", view_cm=20.0, distance_cm=25.0, step_cm=2.0, success_radius_cm=1.5, max_steps=100,
-        grid_spacing_cm=None, grid_shape=(78, 64),
-    ),
-    # Varying distance: views of 20 to 40 cm (25 to 50 cm from the panel), 1 cm apart, one per
-    # episode; at 40 px/cm (env.scene.px_per_cm) every view is a whole number of px per output px.
-    "varying": Scenario(
-        "varying", view_cm=40.0, distance_cm=50.0, step_cm=4.0, success_radius_cm=3.0, max_steps=50,
-        views_cm=tuple(float(v) for v in range(20, 41)),
-    ),
-}
-
-
-def scenario_from(scenario: str | Scenario = "far", **overrides) -> Scenario:
-    """A :class:`Scenario` by name, with fields replaced by ``overrides`` (None is ignored)."""
-    if isinstance(scenario, str):
-        if scenario not in SCENARIOS:
-            raise ConfigError(f"unknown scenario {scenario!r}: expected one of {sorted(SCENARIOS)}")
-        scenario = SCENARIOS[scenario]
-    names = {f.name for f in fields(Scenario)}
-    unknown = sorted(set(overrides) - names)
-    if unknown:
-        raise ConfigError(f"unknown scenario fields {unknown}: expected some of {sorted(names)}")
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    if "grid_shape" in overrides and "grid_spacing_cm" not in overrides:
-        overrides["grid_spacing_cm"] = None
-    return replace(scenario, **overrides) if overrides else scenario
-
-
-def grid_starts(scene: PanelScene, scenario: Scenario) -> np.ndarray:
-    """The evaluation starts ``[N, 2]`` (x, y) in px: a regular grid centred on the panel, row by row."""
-    w, h = scene.size_px
-    if scenario.grid_spacing_cm is not None:
-        d = scene.cm_to_px(scenario.grid_spacing_cm)
-        nx, ny = int(math.floor(w / d)) + 1, int(math.floor(h / d)) + 1
-        xs = (w - 1 - (nx - 1) * d) / 2 + d * np.arange(nx)
-        ys = (h - 1 - (ny - 1) * d) / 2 + d * np.arange(ny)
-    else:
-        nx, ny = scenario.grid_shape
-        xs = (np.arange(nx) + 0.5) * w / nx - 0.5
-        ys = (np.arange(ny) + 0.5) * h / ny - 0.5
-    gx, gy = np.meshgrid(np.rint(xs), np.rint(ys))
-    return np.stack([gx.ravel(), gy.ravel()], axis=1)
-
-
-class PanelTask:
-    """The dynamics of N centring episodes at once, in numpy. No Gymnasium, no rendering loop.
-
-    Positions are px of the unpadded scene, float64. All methods work on whole arrays.
-
-    Rewards (as the paper): +1 for a move that brings ``p`` closer to the target, -1
-    otherwise (a fine move: +-fine_step / step); at the end of an episode (any end) a final reward
-    ``final_reward_scale * clip(1 - d_final / success_radius, -1, 1)`` is added (``d_final``
-    the final distance): positive inside the success radius, negative and growing with the
-    distance outside it, down to ``-final_reward_scale``.
-    """
-
-    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera | list[Camera],
-                 start="random", faults: CameraFaults = PRESETS["none"]):
-        """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order."""
-        self.faults = faults
-        self.start_list = None
-        if not isinstance(start, str):
-            # An explicit list of starts [M, 2] px, walked in order like the grid.
-            self.start_list = np.asarray(start, dtype=np.float64).reshape(-1, 2)
-            if len(self.start_list) == 0:
-                raise ConfigError("start list is empty: expected an array [M, 2] of (x, y) px, M >= 1")
-            start = "grid"
-        if start not in ("random", "grid"):
-            raise ConfigError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
-        views = scenario.views_cm or (scenario.view_cm,)
-        if len(self.cameras) != len(views):
-            raise ConfigError(f"{len(self.cameras)} cameras for {len(views)} views: expected one per view of {views}")
-        self.camera = self.cameras[-1]
-        self.scene, self.scenario, self.start = scene, scenario, start
-        self.num_envs = num_envs
-        # Per view: step, success radius and step limit, scaled from the scenario's view_cm.
-        scale = np.asarray(views) / scenario.view_cm
-        self.view_step_px = scene.cm_to_px(scenario.step_cm) * scale
-        self.view_radius_px = scene.cm_to_px(scenario.success_radius_cm) * scale
-        self.view_max_steps = np.array([max(1, round(scenario.max_steps / k)) for k in scale], dtype=np.int64)
-        self.views_cm = np.asarray(views, dtype=np.float64)
-        self.view = np.zeros(num_envs, dtype=np.int64)  # each env's view index
-        self.target = np.asarray(scene.target_px, dtype=np.float64)
-        if start == "random":
-            # Random starts are drawn outside the success radius: some pixel of the panel must be.
-            w, h = scene.size_px
-            corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64)
-            farthest = np.hypot(*(corners - self.target).T).max()
-            if farthest < self.view_radius_px.max():
-                raise ConfigError(
-                    f"every point of the {w} x {h} px panel lies within the success radius "
-                    f"({scenario.success_radius_cm:g} cm = {self.view_radius_px.max():.0f} px) of the target: "
-                    "no start can be drawn; use a larger scene or a smaller env.success_radius_cm")
-        self.grid_starts = grid_starts(scene, scenario)
-        self.grid_cursor = 0
-        self.positions = np.zeros((num_envs, 2))
-        self.steps = np.zeros(num_envs, dtype=np.int64)
-        # Camera faults (training augmentation): per-approach gains, and each env's last move.
-        self.gains = np.ones((num_envs, self.camera.channels + 1))
-        self.moves = np.full(num_envs, -1)
-
-    # ---------------------------------------------------------------- queries
-    @property
-    def step_px(self) -> np.ndarray:
-        """Each env's step ``[N]`` px (its episode's view decides it)."""
-        return self.view_step_px[self.view]
-
-    @property
-    def radius_px(self) -> np.ndarray:
-        """Each env's success radius ``[N]`` px."""
-        return self.view_radius_px[self.view]
-
-    def distance_px(self, positions: np.ndarray | None = None) -> np.ndarray:
-        p = self.positions if positions is None else positions
-        return np.hypot(p[:, 0] - self.target[0], p[:, 1] - self.target[1])
-
-    def on_panel(self, positions: np.ndarray) -> np.ndarray:
-        w, h = self.scene.size_px
-        return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
-
-    def observe(self, rng: np.random.Generator | None = None) -> np.ndarray:
-        """Observations ``[N, C, H, W]`` uint8; with camera faults, ``rng`` draws their noise."""
-        positions = self.positions
-        if self.faults.any:
-            positions = positions + rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
-        if len(self.cameras) == 1:
-            obs = self.camera.observe(positions)
-        else:
-            obs = np.empty((self.num_envs, *self.camera.shape), np.uint8)
-            for v in np.unique(self.view):
-                at = self.view == v
-                obs[at] = self.cameras[v].observe(positions[at])
-        return apply(obs, self.faults, self.gains, self.moves, rng) if self.faults.any else obs
-
-    def info(self) -> dict[str, np.ndarray]:
-        d = self.distance_px()
-        return {
-            "distance_cm": d / self.scene.px_per_cm,
-            "position_px": self.positions.copy(),
-            "success": d < self.radius_px,
-            "steps": self.steps.copy(),
-            "view_cm": self.views_cm[self.view],
-            # The camera's move that led to this frame (0-3 by direction; -1 at a start).
-            "move": self.moves.copy(),
-        }
-
-    # ---------------------------------------------------------------- transitions
-    def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        """``count`` starts: the next grid points in order, or uniform over the panel (away from success)."""
-        if self.start == "grid":
-            starts = self.grid_starts if self.start_list is None else self.start_list
-            idx = (self.grid_cursor + np.arange(count)) % len(starts)
-            self.grid_cursor = int((self.grid_cursor + count) % len(starts))
-            return starts[idx].copy()
-        w, h = self.scene.size_px
-        out = np.empty((count, 2))
-        todo = np.arange(count)
-        while len(todo):
-            # Integer px, as grid starts are; resample starts already inside the success radius.
-            out[todo] = np.floor(rng.uniform((0, 0), (w, h), size=(len(todo), 2)))
-            todo = todo[self.distance_px(out[todo]) < self.view_radius_px.max()]
-        return out
-
-    def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None) -> None:
-        """Start new episodes where ``mask`` is True; with several views, ``rng`` draws each one's view."""
-        if len(self.views_cm) > 1:
-            if rng is None:
-                raise ValueError("a scenario with views_cm draws a view per episode: reset needs an rng")
-            self.view[mask] = rng.integers(0, len(self.views_cm), int(np.sum(mask)))
-        self.positions[mask] = starts
-        self.steps[mask] = 0
-        self.moves[mask] = -1
-        if self.faults.any:
-            self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Move every env by its action; returns ``(reward, terminated, truncated)``, each ``[N]``."""
-        actions = np.asarray(actions)
-        n = self.scenario.n_actions
-        if actions.shape != (self.num_envs,) or not np.issubdtype(actions.dtype, np.integer):
-            raise ConfigError(f"actions must be {self.num_envs} integers in [0, {n}), got {actions!r}")
-        if (actions < 0).any() or (actions >= n).any():
-            raise ConfigError(f"actions must be integers in [0, {n}), got {actions!r}")
-        before = self.distance_px()
-        self.moves = actions % 4  # the direction (motion blur follows it)
-        # Fine moves (actions 4-7) go the same four ways by the fine step, paid per cm moved.
-        length = np.where(actions < 4, 1.0, (self.scenario.fine_step_cm or 0.0) / self.scenario.step_cm)
-        self.positions = self.positions + _MOVES[self.moves] * (self.step_px * length)[:, None]
-        self.steps += 1
-        after = self.distance_px()
-        reward = np.where(after < before, 1.0, -1.0) * length
-        radius = self.radius_px
-        success = after < radius
-        terminated = success | ~self.on_panel(self.positions)
-        truncated = ~terminated & (self.steps >= self.view_max_steps[self.view])
-        ended = terminated | truncated
-        reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / radius[ended], -1.0, 1.0)
-        reward[success] += self.scenario.success_reward
-        return reward, terminated, truncated
-
-
-def _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment="none") -> PanelTask:
-    if isinstance(augment, str):
-        if augment not in PRESETS:
-            raise ConfigError(f"augment must be one of {sorted(PRESETS)} or a CameraFaults, got {augment!r}")
-        augment = PRESETS[augment]
-    scenario = scenario_from(scenario, **scenario_overrides)
-    if scene is None:
-        scene = builtin_panel()
-    elif not isinstance(scene, PanelScene):
-        raise ConfigError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
-    views = scenario.views_cm or (scenario.view_cm,)
-    cameras = [Camera(scene, v, out_size=obs_size, grey=grey) for v in views]
-    return PanelTask(scene, scenario, num_envs, cameras, start=start, faults=augment)
-
+__all__ = ["PanelCenteringEnv", "PanelCenteringVectorEnv", "make_env"]
 
 class _TaskViews:
     """What both Gymnasium envs expose of their :class:`PanelTask`."""
@@ -422,7 +75,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
                  **scenario_overrides):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = _build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
+        self.task = build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
         self.action_space = spaces.Discrete(self.task.scenario.n_actions)
@@ -479,7 +132,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
         if mode not in modes.values():
             raise ConfigError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
         self.autoreset_mode = mode
-        self.task = _build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment)
+        self.task = build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment)
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
@@ -565,12 +218,6 @@ def make_env(
             motion-compensated network.
         Other args as :class:`PanelCenteringVectorEnv`.
     """
-    import torch
-    from torchrl.data import Unbounded
-    from torchrl.envs import CatFrames, InitTracker, RewardSum, StepCounter, TransformedEnv, UnsqueezeTransform
-    from torchrl.envs.gym_like import default_info_dict_reader
-    from torchrl.envs.libs.gym import GymWrapper
-
     if seq not in ("fixed", "variable"):
         raise ConfigError(f"seq must be 'fixed' or 'variable', got {seq!r}")
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
@@ -608,7 +255,5 @@ def make_env(
 
 def _stack_moves(env, n: int) -> None:
     """``"moves"`` ``[n]``: the last ``n`` moves, aligned with the frame stack (padded as it is)."""
-    from torchrl.envs import CatFrames, UnsqueezeTransform
-
     env.append_transform(UnsqueezeTransform(dim=-1, in_keys=["move"], out_keys=["moves"]))
     env.append_transform(CatFrames(N=n, dim=-1, in_keys=["moves"], out_keys=["moves"], padding="same"))

@@ -18,7 +18,7 @@ import torch
 from matplotlib.figure import Figure
 
 from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
-from .envs import grid_starts
+from .task import grid_starts
 from .files import save_figure
 from .scene import PanelScene
 

@@ -36,7 +36,7 @@ from torchrl.modules import QValueActor
 from .agent import make_scene, make_train_env, run_scenario
 from .cli import exit_on_user_error
 from .deploy import ArmController
-from .envs import grid_starts
+from .task import grid_starts
 from .errors import ConfigError
 from .evaluation import act_on_unfinished, select_starts
 from .files import atomic_path, write_json

@@ -61,7 +61,7 @@ from torchrl.modules import recurrent_mode
 
 from .errors import ConfigError
 from .models import KINDS, ArmNet
-from .sdnn import NETX_MAX_VALUE_SCALE, NO_MOVE, ActivityCounter, EventCost
+from .sdnn import NO_MOVE, ActivityCounter, EventCost
 
 SEQS = ("fixed", "variable")
 MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)
@@ -297,26 +297,8 @@ class SigmaDeltaQNet(_ArmQNet):
         return q.reshape(*batch_t, -1)
 
 
-def make_qnet(
-    kind: str,
-    seq: str,
-    *,
-    in_channels: int = 3,
-    image_size: int = 40,
-    n_actions: int = 4,
-    threshold: float = 0.5,
-    input_threshold: float | None = None,
-    learnable_threshold: bool = False,
-    scale_grad: float = 1.5,
-    tau_grad: float = 1.0,
-    max_len: int | None = 5,
-    observation_key: str = "observation",
-    dense_activation: str = "tanh",
-    quantize_weights: bool = False,
-    netx_value_scale: float = NETX_MAX_VALUE_SCALE,
-    motion_compensation: bool = False,
-    move_px: int = 4,
-) -> FrameQNet | SigmaDeltaQNet:
+def make_qnet(kind: str, seq: str, *, max_len: int | None = 5, observation_key: str = "observation",
+              **net_kwargs) -> FrameQNet | SigmaDeltaQNet:
     """Build ArmNet wrapped as a TensorDict Q-module writing ``"action_value"``.
 
     Args:
@@ -324,11 +306,10 @@ def make_qnet(
         seq: ``"fixed"`` (observation ``[*B, 5, C, H, W]``, a 5-frame stack, frame -1 newest; the
             ANN uses the newest frame) or ``"variable"`` (observation ``[*B, C, H, W]``; the
             sigma-delta network carries its state in the TensorDict).
-        in_channels, image_size, n_actions, threshold, input_threshold, learnable_threshold,
-            scale_grad, tau_grad, dense_activation, quantize_weights, netx_value_scale, motion_compensation, move_px:
-            see ``ArmNet`` (the threshold and motion arguments are ignored for the ANN; ``dense_activation`` and ``quantize_weights`` apply to both kinds).
         max_len: variable sigma-delta mode only: reset the state after this many frames
             (``None``: only at ``is_init``).
+        net_kwargs: ``ArmNet``'s keywords (``in_channels``, ``image_size``, ``n_actions``,
+            ``threshold``, ...), passed to it as they are: one definition, no relay.
 
     The returned module exposes ``.net`` (the ``ArmNet``), ``.state_keys`` (empty unless
     stateful), ``.count_activity()`` and, when stateful, ``.make_tensordict_primer()`` and
@@ -338,11 +319,7 @@ def make_qnet(
         raise ConfigError(f"kind must be one of {KINDS}, got {kind!r}")
     if seq not in SEQS:
         raise ConfigError(f"seq must be one of {SEQS}, got {seq!r}")
-    sd_args = dict(threshold=threshold, input_threshold=input_threshold, learnable_threshold=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad,
-                   motion_compensation=motion_compensation, move_px=move_px)
-    net = ArmNet(kind, in_channels=in_channels, image_size=image_size, n_actions=n_actions, dense_activation=dense_activation,
-                 quantize_weights=quantize_weights, netx_value_scale=netx_value_scale,
-                 **(sd_args if kind == "sigma_delta" else {}))
+    net = ArmNet(kind, **net_kwargs)
     if kind == "sigma_delta" and seq == "variable":
         return SigmaDeltaQNet(net, max_len=max_len, observation_key=observation_key)
     return FrameQNet(net, seq, observation_key=observation_key)

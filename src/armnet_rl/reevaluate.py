@@ -10,7 +10,7 @@ from . import agent as A
 from .checkpoints import load_checkpoint
 from .cli import _one_line
 from .config import Config, validate
-from .envs import grid_starts
+from .task import grid_starts
 from .errors import ConfigError, RunError
 from .evaluation import eval_summary, evaluate, evaluate_views, select_starts
 from .files import copy_file, save_torch, save_yaml, write_json

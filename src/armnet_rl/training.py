@@ -27,7 +27,7 @@ from . import agent as A
 from .camera import Camera
 from .checkpoints import load_checkpoint, restore, save_checkpoint
 from .config import validate
-from .envs import grid_starts
+from .task import grid_starts
 from .errors import ConfigError, DivergedError
 from .evaluation import eval_summary, evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
 from .files import save_torch, save_yaml, write_json
