@@ -83,10 +83,11 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo):
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
-    # The metrics of the resumed run are those of the full run, row for row (time aside).
+    # The metrics of the resumed run are those of the full run, row for row (the clocks aside).
     def table(p):
-        lines = (p / "metrics.csv").read_text().splitlines()
-        return [",".join(c for i, c in enumerate(l.split(",")) if i != 2) for l in lines]
+        lines = [l.split(",") for l in (p / "metrics.csv").read_text().splitlines()]
+        clocks = {lines[0].index("time_s"), lines[0].index("train_s")}
+        return [",".join(c for i, c in enumerate(l) if i not in clocks) for l in lines]
     assert table(tmp_path / "full") == table(tmp_path / "cut")
 
 

@@ -13,7 +13,9 @@ from .files import write_text
 __all__ = ["METRIC_FIELDS", "Metrics", "batch_metrics"]
 
 METRIC_FIELDS = [
-    "frames", "updates", "time_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
+    # time_s: wall clock since the run (or its resume) started; train_s: the same without the
+    # periodic evaluations (the clock a training-speed comparison uses).
+    "frames", "updates", "time_s", "train_s", "loss", "mean_q", "epsilon", "beta", "episodes", "episode_return",
     "train_success_rate", "train_final_distance_cm", "success_rate", "mean_final_distance_cm", "event_rate", "lr",
     "train_synops_per_frame", "synops_per_decision",
 ]

@@ -143,6 +143,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     stop.install()
     pbar = _progress(cfg, budget, frames)
     t0 = time.perf_counter()
+    validation_s = 0.0  # time spent in the periodic evaluations, kept out of "train_s"
     last = {}
     try:
         it = iter(p.collector)
@@ -164,9 +165,12 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                     raise DivergedError(f"non-finite Q-values at frame {frames}")
             row["updates"] = p.agent.updates
             row["time_s"] = time.perf_counter() - t0
+            row["train_s"] = row["time_s"] - validation_s
             if cfg.eval.every_frames and frames >= next_eval:
                 next_eval = _next_multiple(frames, cfg.eval.every_frames)
+                t_eval = time.perf_counter()
                 res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                validation_s += time.perf_counter() - t_eval
                 row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
                            event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
                 keep_if_best(p, res, frames)

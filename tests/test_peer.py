@@ -1,0 +1,36 @@
+"""``python -m armnet_rl.bench peer`` trains both DQNs side by side on the same network and task."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from test_training import ROOT
+
+pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' extra: pip install -e '.[peer]'")
+
+
+def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "--frames", "1200", "--eval-every", "600",
+                        "--eval-starts", "16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    sb3, ours = out["sb3"], out["armnet_rl"]
+    # The same ArmNet shape on both sides, the same frames (this project's in whole collector batches).
+    assert sb3["parameters"] == ours["parameters"] == 197_088
+    assert sb3["frames"] == 1200 and 1200 <= ours["frames"] < 1200 + 160
+    for side in (sb3, ours):
+        assert side["train_s"] > 0 and side["frames_per_s"] == pytest.approx(side["frames"] / side["train_s"], rel=0.01)
+        assert [c[0] for c in side["curve"]] == sorted(c[0] for c in side["curve"]) and len(side["curve"]) >= 2
+        assert all(0 <= c[1] <= 1 for c in side["curve"]) and side["peak_rss_mb"] > 0
+        # One uint8 RGB 40 x 40 frame and the next one per transition, plus a few bytes.
+        assert 2 * 3 * 40 * 40 <= side["bytes_per_transition"] < 2 * 3 * 40 * 40 + 400
+    assert out["ratio_train_s"] == pytest.approx(ours["train_s"] / sb3["train_s"], rel=0.01)
+
+
+def test_peer_bench_refuses_bad_options():
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "--frames", "0"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.strip() == "error: --frames 0 is not valid: expected an integer >= 1"
