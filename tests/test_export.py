@@ -13,11 +13,12 @@ import torch
 import torch.nn.functional as F
 
 from armnet_rl.camera import Camera
-from armnet_rl.task import PanelTask, scenario_from
-from armnet_rl.export import (NETX_LAYERS, NETX_MAX_VALUE_SCALE, check_onnx, export_netx, export_onnx, main,
-                              netx_reference, netx_scaling)
+from armnet_rl.export import NETX_LAYERS, export_netx, main, netx_reference, netx_scaling
 from armnet_rl.models import ArmNet
 from armnet_rl.netx_sim import NetxSim
+from armnet_rl.onnx_export import check_onnx, export_onnx
+from armnet_rl.sdnn import NETX_MAX_VALUE_SCALE
+from armnet_rl.task import PanelTask, scenario_from
 
 SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
 

@@ -1,8 +1,6 @@
-"""Export a trained ArmNet for other runtimes.
+"""Export a trained ArmNet for other runtimes: the command line, and the Lava-DL netx export.
 
-* :func:`export_onnx`: the ANN kind as an ONNX graph, ``uint8 [N, C, H, W] -> float [N, 4]``
-  (the normalisation is inside), for ordinary inference runtimes; :func:`check_onnx` runs it
-  with onnxruntime (or, without it, checks the graph with ``onnx``) against PyTorch.
+* ONNX (the ANN kind) is :mod:`armnet_rl.onnx_export`.
 * :func:`export_netx`: the sigma-delta kind with ReLU after dense 100 (``model=sigma_delta_netx``,
   or ``model=sigma_delta_relu``) as a Lava-DL netx HDF5 file in 8-bit fixed point that runs in
   Lava (``make check-lava``); :mod:`armnet_rl.netx_sim` runs such a file in numpy, frame by frame
@@ -12,11 +10,13 @@
 
 Command line (user errors print one line and exit 2)::
 
-    python -m armnet_rl.export run=outputs/<run> netx     # -> <run>/armnet_netx.h5
-    python -m armnet_rl.export run=outputs/<run> netx check=100   # and -> <run>/netx_check.json
-    python -m armnet_rl.export run=outputs/<run> onnx     # -> <run>/armnet.onnx (ANN runs)
+    python -m armnet_rl.export run=outputs/<run> format=netx            # -> <run>/armnet_netx.h5
+    python -m armnet_rl.export run=outputs/<run> format=netx check=100  # and -> <run>/netx_check.json
+    python -m armnet_rl.export run=outputs/<run> format=onnx            # -> <run>/armnet.onnx (ANN runs)
+    python -m armnet_rl.export --help
 
-``check=N`` (``check`` alone: 100) runs the exported file in :mod:`armnet_rl.netx_sim` beside
+Config overrides (``env=close``, ``env.scene.image=...``) apply to the run's saved config as in
+``evaluate.py``. ``check=N`` runs the exported file in :mod:`armnet_rl.netx_sim` beside
 the run's PyTorch policy on ``N`` greedy episodes from the evaluation grid, see :func:`check_netx_run`.
 """
 from __future__ import annotations
@@ -30,7 +30,6 @@ import h5py
 import numpy as np
 import torch
 from omegaconf import OmegaConf
-from torch import nn
 from torchrl.modules import QValueActor
 
 from .agent import make_scene, make_train_env, run_scenario
@@ -42,13 +41,14 @@ from .evaluation import act_on_unfinished, select_starts
 from .files import atomic_path, write_json
 from .models import INPUT_SCALE, ArmNet
 from .netx_sim import NetxSim
+from .onnx_export import export_onnx
 from .overrides import help_text, split_args
 from .qnet import STEP_KEY, SigmaDeltaQNet
 from .reevaluate import load_run, trained_weights
-from .sdnn import NETX_MAX_VALUE_SCALE, bias_value, weight_mantissa
+from .sdnn import bias_value, weight_mantissa
 
-__all__ = ["export_onnx", "check_onnx", "export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
-           "netx_scaling", "NETX_LAYERS", "NETX_MAX_VALUE_SCALE"]
+__all__ = ["export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
+           "netx_scaling", "NETX_LAYERS"]
 
 #: The file's layers, in order: ``/layer/0`` is the input, ``/layer/6`` the Q-values.
 NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output")
@@ -56,57 +56,6 @@ NETX_LAYERS = ("input", "conv1", "conv2", "conv3", "flatten", "dense1", "output"
 # (netx shifts them by 12). The input layer works in grey levels: the network's pixel p / 255 times
 # 255 (INPUT_SCALE). The rounding rules are armnet_rl.sdnn's and the factors ArmNet.netx_factors',
 # shared with quantize_weights, so that a model=sigma_delta_netx net is the file's network.
-
-
-class _FramesToQ(nn.Module):
-    """One frame per sample through the plain network: ``uint8 [N, C, H, W] -> [N, n_actions]``."""
-
-    def __init__(self, net: ArmNet):
-        super().__init__()
-        self.net = net
-
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        x = frames.float().div(255.0).unsqueeze(1)  # [N, 1, C, H, W]
-        return self.net._plain(x, None)[:, 0]
-
-
-def export_onnx(net: ArmNet, path: str | Path, opset: int = 17) -> Path:
-    """Write ``net`` (ANN kind; a sigma-delta net computes the same at threshold 0) as ONNX.
-
-    The batch dimension is dynamic. Returns the path.
-    """
-    if net.kind != "ann":
-        raise ConfigError(f"ONNX export is for kind='ann' (a plain graph), got kind={net.kind!r}; "
-                         "load its state_dict into ArmNet(kind='ann') to export the same weights")
-    path = Path(path)
-    model = _FramesToQ(net).eval()
-    example = torch.zeros(2, net.in_channels, net.image_size, net.image_size, dtype=torch.uint8)
-    with atomic_path(path) as tmp:
-        torch.onnx.export(model, (example,), str(tmp), input_names=["frames"], output_names=["q_values"],
-                          dynamic_axes={"frames": {0: "batch"}, "q_values": {0: "batch"}}, opset_version=opset,
-                          dynamo=False)
-    return path
-
-
-def check_onnx(path: str | Path, net: ArmNet, frames: np.ndarray, atol: float = 1e-4) -> dict:
-    """Run the ONNX file on ``frames`` ``[N, C, H, W]`` uint8 and compare with PyTorch.
-
-    Returns ``{"runtime": ..., "max_abs_diff": ..., "same_action": fraction}``.
-    """
-    with torch.no_grad():
-        ref = _FramesToQ(net).eval()(torch.from_numpy(frames)).numpy()
-    try:
-        import onnxruntime as ort
-    except ImportError:  # fall back to a structural check of the graph
-        import onnx
-
-        onnx.checker.check_model(onnx.load(str(path)))
-        return {"runtime": "onnx.checker only", "max_abs_diff": None, "same_action": None}
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    out = sess.run(None, {"frames": frames})[0]
-    diff = float(np.abs(out - ref).max())
-    return {"runtime": f"onnxruntime {ort.__version__}", "max_abs_diff": diff,
-            "same_action": float((out.argmax(1) == ref.argmax(1)).mean()), "ok": diff <= atol}
 
 
 # ------------------------------------------------------------------------------ netx
