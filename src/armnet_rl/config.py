@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import List, Optional
 
+import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
@@ -205,8 +206,6 @@ def _get(cfg, dotted: str):
 
 
 def _device(name: str) -> None:
-    import torch
-
     try:
         dev = torch.device(name)
     except (RuntimeError, ValueError):

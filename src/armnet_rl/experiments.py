@@ -105,6 +105,10 @@ SUITES: dict[str, list[Row]] = {
         # netx neurons cannot shift their state, so no motion compensation.
         Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
             overrides=("model=sigma_delta_netx", "seq.learner=stored")),
+        # The paper's TanH network in the same robot mode without motion compensation: tells
+        # whether robot_netx fails for the netx variant (ReLU, QAT) or for the mode without it.
+        Row("robot_stored", "robot_far", "far, robot mode (stored state), no motion compensation",
+            overrides=("seq.learner=stored",)),
         Row("robot_netx_l1", "robot_far",
             "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
             overrides=("model=sigma_delta_netx", "seq.learner=stored") + _L1),

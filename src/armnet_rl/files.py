@@ -17,6 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import torch
+from omegaconf import OmegaConf
 
 __all__ = ["atomic_path", "atomic_dir", "write_text", "write_json", "save_torch", "save_yaml", "save_figure",
            "copy_file"]
@@ -67,8 +69,6 @@ def write_json(path: str | Path, obj) -> Path:
 
 
 def save_torch(obj, path: str | Path) -> Path:
-    import torch
-
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
     return Path(path)
@@ -76,8 +76,6 @@ def save_torch(obj, path: str | Path) -> Path:
 
 def save_yaml(cfg, path: str | Path) -> Path:
     """An OmegaConf config (or a plain dict) as YAML."""
-    from omegaconf import OmegaConf
-
     with atomic_path(path) as tmp:
         OmegaConf.save(cfg, tmp)
     return Path(path)

@@ -41,8 +41,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import h5py
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
 from .errors import ConfigError
 
 __all__ = ["NetxSim", "STATE_EXP", "VALUE_SHIFT"]
@@ -77,8 +79,6 @@ class NetxSim:
     """
 
     def __init__(self, path: str | Path):
-        import h5py
-
         self.layers: list[dict] = []
         with h5py.File(path, "r") as f:
             self.q_scale = float(f.attrs.get("armnet_q_scale", 1.0))
