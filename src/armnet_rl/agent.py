@@ -344,16 +344,19 @@ class Agent:
         one = storage[0]
         return int(sum(t.numel() * t.element_size() for t in one.values(True, True)))
 
-    def update(self) -> dict[str, float]:
+    def update(self, measure: bool = True) -> dict[str, float]:
         """One optimisation step on a prioritized sample; returns its loss, gradient norm and the
-        synops per frame of the learner's forward pass (``nan`` without ``qnet``).
+        synops per frame of the learner's forward pass (``nan`` without ``qnet``, or when it was
+        not measured).
 
         With ``loss.synops_weight > 0`` the loss is ``DQN + synops_weight x penalty``, the penalty
         being ``sum(|event| x fan-out)`` per frame over the ANN's MACs (:class:`~armnet_rl.sdnn.EventCost`):
-        Lava-DL's event-rate loss, weighted by what each event costs.
+        Lava-DL's event-rate loss, weighted by what each event costs. Without the penalty the
+        cost is only logged, and ``measure=False`` skips it (it took 9% of an ANN run's time).
         """
         batch = self.buffer.sample().to(self.cfg.device)
-        with (self.qnet.measure_cost() if self.qnet is not None else contextlib.nullcontext()) as cost:
+        measured = self.qnet is not None and (measure or self.cfg.loss.synops_weight > 0)
+        with (self.qnet.measure_cost() if measured else contextlib.nullcontext()) as cost:
             out = self.loss(batch)
         loss = out["loss"]
         weight = self.cfg.loss.synops_weight

@@ -25,15 +25,21 @@ __all__ = ["atomic_path", "atomic_dir", "write_text", "write_json", "save_torch"
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, durable: bool = True) -> Iterator[Path]:
     """A temporary path to write ``path``'s new contents to; renamed onto ``path`` when the block
-    ends without an exception, removed when it raises. Creates the parent directory."""
+    ends without an exception, removed when it raises. Creates the parent directory.
+
+    ``durable``: flush the new contents to the disk before the rename (``fsync``), so that
+    even a power cut leaves the old or the new file. Without it the rename is still atomic for
+    every reader and against a killed process; a file rewritten on every collector batch
+    (``metrics.csv``) skips it: an fsync cost 80 ms, 8% of an ANN run."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
     try:
         yield tmp
-        _fsync(tmp)
+        if durable:
+            _fsync(tmp)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -57,8 +63,8 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def write_text(path: str | Path, text: str) -> Path:
-    with atomic_path(path) as tmp:
+def write_text(path: str | Path, text: str, durable: bool = True) -> Path:
+    with atomic_path(path, durable) as tmp:
         tmp.write_text(text)
     return Path(path)
 

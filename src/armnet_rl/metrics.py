@@ -58,7 +58,9 @@ class Metrics:
         w = csv.DictWriter(out, METRIC_FIELDS)
         w.writeheader()
         w.writerows(self.rows)
-        write_text(self.path, out.getvalue())
+        # No fsync per row (see files.atomic_path): the checkpoint, which is durable, is what a
+        # resume starts from, and it rewrites the rows after it.
+        write_text(self.path, out.getvalue(), durable=False)
 
 
 def _fmt(v):

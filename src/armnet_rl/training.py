@@ -158,9 +158,10 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
             if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
                 row["beta"] = p.agent.anneal_beta(frames)
                 row["lr"] = p.agent.anneal_lr(frames)
-                steps = [p.agent.update() for _ in range(n_updates)]
+                # The learner's synops are logged from the batch's last update: a sample is enough.
+                steps = [p.agent.update(measure=i == n_updates - 1) for i in range(n_updates)]
                 row["loss"] = float(np.mean([s["loss"] for s in steps]))
-                row["train_synops_per_frame"] = float(np.mean([s["synops_per_frame"] for s in steps]))
+                row["train_synops_per_frame"] = steps[-1]["synops_per_frame"]
                 if not np.isfinite(row.get("mean_q", 0.0)):
                     raise DivergedError(f"non-finite Q-values at frame {frames}")
             row["updates"] = p.agent.updates

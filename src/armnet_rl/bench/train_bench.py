@@ -57,8 +57,8 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
             done += data.numel()
             p.egreedy.step(data.numel())
             p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
-            for _ in range(n_updates):
-                p.agent.update()
+            for i in range(n_updates):
+                p.agent.update(measure=i == n_updates - 1)  # as training.run
         total = time.perf_counter() - t0
     finally:
         torch.Tensor.backward = orig_backward
