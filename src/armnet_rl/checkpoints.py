@@ -4,11 +4,18 @@
 exploration and collector state, the collector's carried tensordict, the numpy task (positions,
 step counts, each episode's view and camera gains, the env's generator) and the three global
 generators (torch, numpy, Python). The replay buffer is dumped beside it as ``buffer-<frames>/``
-(TorchRL's ``ReplayBuffer.dumps``), and ``last.pt`` names it, so a kill between the two writes
-leaves the previous pair intact. ``p`` below is a run's ``training.Parts``.
+(TorchRL's ``ReplayBuffer.dumps``: the sampler's priorities, the writer's cursor), and ``last.pt``
+names it, so a kill between the two writes leaves the previous pair intact.
+
+The buffer's rows are not rewritten at every checkpoint: :class:`RowSegments`, TorchRL's storage
+checkpointer hook, writes only the rows added since the previous checkpoint, as one segment under
+``checkpoints/buffer-rows/``, and the dump lists the segments that rebuild the storage. A 40k run
+so writes its buffer once (it wrote the whole preallocated storage at each of its 4 checkpoints).
+``p`` below is a run's ``training.Parts``.
 """
 from __future__ import annotations
 
+import json
 import random
 import shutil
 from pathlib import Path
@@ -16,13 +23,80 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data.replay_buffers.checkpointers import StorageCheckpointerBase
 
 from .errors import RunError
-from .files import atomic_dir, save_torch
+from .files import atomic_dir, save_torch, write_json
 
-__all__ = ["CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint", "restore"]
+__all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "load_checkpoint", "restore"]
 
 CHECKPOINT_VERSION = 1
+ROWS_DIR = "buffer-rows"  # under checkpoints/: the replay buffer's row segments
+
+
+class RowSegments(StorageCheckpointerBase):
+    """A replay storage checkpointer that writes only the rows added since its previous dump.
+
+    Segment ``rows-<a>-<b>/`` under ``rows_dir`` holds the rows written a-th to (b-1)-th (counted
+    by the buffer's writer since the run began), a TensorDict memmap in write order; row r sits
+    at storage index ``r mod capacity``. ``dumps(storage, path)`` adds the segment of the new
+    rows and writes ``path/segments.json``, the list that rebuilds the storage when replayed in
+    order; ``loads`` replays it. Once the segments would hold more than twice the capacity (a
+    buffer that wrapped around), one segment of the newest ``capacity`` rows replaces them, so
+    the folder stays under 3 capacities. ``written``: the writer's row count, read at each dump.
+    """
+
+    def __init__(self, rows_dir: Path, written):
+        self.rows_dir = Path(rows_dir)
+        self.written = written
+        self.segments: list[tuple[int, int]] = []  # (a, b) in replay order
+
+    @staticmethod
+    def name(a: int, b: int) -> str:
+        return f"rows-{a}-{b}"
+
+    def dumps(self, storage, path):
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        total, cap = int(self.written()), storage.max_size
+        start = self.segments[-1][1] if self.segments else 0
+        held = sum(b - a for a, b in self.segments)
+        if held + total - start > 2 * cap:
+            self.segments, start = [], max(0, total - cap)
+        if total > start:
+            rows = torch.arange(start, total) % cap
+            with atomic_dir(self.rows_dir / self.name(start, total)) as tmp:
+                storage._storage[rows].memmap(tmp)
+            self.segments.append((start, total))
+        write_json(path / "segments.json", {"segments": self.segments, "len": len(storage), "capacity": cap})
+
+    def loads(self, storage, path):
+        meta = json.loads((Path(path) / "segments.json").read_text())
+        for a, b in meta["segments"]:
+            seg = self.rows_dir / self.name(a, b)
+            if not seg.is_dir():
+                raise RunError(f"the checkpoint's replay rows {str(seg)!r} are missing: an exact resume needs them; "
+                               "start a new run instead")
+            storage.set(torch.arange(a, b) % meta["capacity"], TensorDict.load_memmap(seg), set_cursor=False)
+        storage._len = meta["len"]
+        self.segments = [tuple(s) for s in meta["segments"]]
+
+    def remove_unlisted(self) -> None:
+        """Delete segments the current list does not name (replaced ones, or a killed dump's)."""
+        keep = {self.name(a, b) for a, b in self.segments}
+        for seg in self.rows_dir.glob("rows-*"):
+            if seg.name not in keep:
+                shutil.rmtree(seg, ignore_errors=True)
+
+
+def _row_segments(p, ckdir: Path) -> RowSegments:
+    """The buffer storage's :class:`RowSegments`, installed on first use."""
+    storage = p.agent.buffer.storage
+    if not isinstance(storage.checkpointer, RowSegments):
+        writer = p.agent.buffer._writer
+        storage.checkpointer = RowSegments(ckdir / ROWS_DIR, lambda: writer._write_count)
+    return storage.checkpointer
 
 
 def _task(env):
@@ -62,14 +136,17 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
     }
     if p.cfg.train.checkpoint_buffer:
         name = f"buffer-{frames}"
+        rows = _row_segments(p, ckdir)
         with atomic_dir(ckdir / name) as tmp:
             p.agent.buffer.dumps(tmp)
         payload["buffer_dir"] = name
     save_torch(payload, ckdir / "last.pt")
-    # Older buffers go only once last.pt points past them.
+    # Older buffers and replaced row segments go only once last.pt points past them.
     for old in ckdir.glob("buffer-*"):
-        if old.name != payload["buffer_dir"]:
+        if old.name not in (payload["buffer_dir"], ROWS_DIR):
             shutil.rmtree(old, ignore_errors=True)
+    if p.cfg.train.checkpoint_buffer:
+        rows.remove_unlisted()
     return ckdir / "last.pt"
 
 
@@ -110,6 +187,7 @@ def restore(p, payload: dict, run_dir: Path) -> int:
         if not dump.is_dir():
             raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
                            "deletes it once a run has finished): an exact resume needs it; start a new run instead")
+        _row_segments(p, run_dir / "checkpoints")
         p.agent.buffer.loads(dump)
     p.best = payload.get("best")
     r = payload["rng"]
