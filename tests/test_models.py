@@ -267,3 +267,25 @@ def test_user_errors_are_value_errors(make, frames, match):
             net(sliding_frames(T=1), {"input_ref": torch.zeros(2, 3, 40, 40)})
         elif frames is not None:
             net(frames)
+
+
+def test_a_reference_state_is_the_same_network_and_stays_valid_when_the_weights_change():
+    """The stored-state learner's premise. With fixed weights the references-only state computes
+    what the running sums compute; after a weight change, one step from a state built with the
+    old weights gives (at threshold 0) the new weights' ANN on that frame, where the running
+    sums still hold what the old weights summed."""
+    ann, sums = pair(0.0)
+    refs = ArmNet("sigma_delta", threshold=0.0, reference_state=True)
+    refs.load_state_dict(ann.state_dict())
+    assert set(refs.state_names) == {n for n in sums.state_names if n.endswith("_ref")}
+    frames = sliding_frames(T=5)
+    with torch.no_grad():
+        q_sums, s_sums = sums(frames[:, :4])
+        q_refs, s_refs = refs(frames[:, :4])
+        assert torch.allclose(q_refs, q_sums, atol=1e-4)
+        changed = {k: v + 0.05 * torch.randn_like(v) for k, v in ann.state_dict().items()}  # the learner's next steps
+        for net in (ann, sums, refs):
+            net.load_state_dict(changed)
+        want = ann(frames[:, 4:])[0]
+        assert torch.allclose(refs(frames[:, 4:], s_refs)[0], want, atol=1e-4)
+        assert (sums(frames[:, 4:], s_sums)[0] - want).abs().max() > 0.05

@@ -27,9 +27,12 @@ the network from the zero state on the frames since the last reset (:class:`Wind
 - ``seq.learner=stored``: the buffer keeps the policy's state and next state with each
   transition (:class:`StoredStateQNet`), so the learner runs one frame from the very state the
   policy acted with: exact with the same weights, whatever the episode's length, and the
-  cheapest per sample. The price is memory: 146 kB per transition with motion compensation
-  (whose state is the five delta references), 254 kB without. With weights that changed since
-  the step was collected, the stored state is the one the older policy built (R2D2's stale state).
+  cheapest per sample. The state it stores is the five delta references (``ArmNet(reference_state=True)``:
+  each sum is recomputed from them with the current weights), not the layers' running sums, which
+  hold what the weights of the time summed and would go stale as the weights change: with them a
+  robot-mode run without motion compensation centred 5-26% of its validation starts. The price
+  is memory: 146 kB per transition. With weights that changed since the step was collected, the
+  references are the ones the older policy built (R2D2's stale state, here only the activations).
 
 Each transition is a sample on its own, so the prioritized sampler works as in the fixed mode.
 The policy runs from the first collected frame (its warm-up actions are random, eps = 1), so
@@ -194,6 +197,8 @@ def make_run_qnet(cfg, seq: str, n_actions: int):
         scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
         dense_activation=m.dense_activation, quantize_weights=m.quantize_weights, netx_value_scale=m.netx_value_scale,
         motion_compensation=m.motion_compensation, move_px=move_px(cfg) if m.motion_compensation else 4,
+        # The stored-state learner keeps the references, not running sums that older weights summed.
+        reference_state=stores_state(cfg),
     )
 
 

@@ -68,6 +68,12 @@ class ArmNet(nn.Module):
             (sigma-delta only; see the module doc). ``forward`` then takes ``moves``.
         move_px: the camera's move in input pixels (4: a tenth of a 40 px view); a multiple of 4,
             so that it stays a whole number of pixels after both stride-2 convs.
+        reference_state: the state is the delta references alone, and each sum is recomputed
+            from the sender's reference with the current weights (the compensated path, without
+            shifting; implied by ``motion_compensation``). With fixed weights it is the same
+            network (linearity); a stored state then stays valid when the weights change, where
+            stored running sums would hold what the older weights summed (see
+            ``agent.StoredStateQNet``).
         quantize_weights: quantisation-aware training: every forward pass (sigma-delta and plain)
             uses the weights and biases the netx export will store (8-bit weights per layer,
             :meth:`quantized_parameters`), with a straight-through gradient to the float
@@ -109,6 +115,7 @@ class ArmNet(nn.Module):
         netx_value_scale: float = NETX_MAX_VALUE_SCALE,
         motion_compensation: bool = False,
         move_px: int = 4,
+        reference_state: bool = False,
     ):
         super().__init__()
         if kind not in KINDS:
@@ -119,6 +126,8 @@ class ArmNet(nn.Module):
             raise ConfigError("learnable_threshold=True needs kind='sigma_delta', got kind='ann'")
         if kind == "ann" and motion_compensation:
             raise ConfigError("motion_compensation=True needs kind='sigma_delta', got kind='ann'")
+        if kind == "ann" and reference_state:
+            raise ConfigError("reference_state=True needs kind='sigma_delta', got kind='ann'")
         if motion_compensation and (isinstance(move_px, bool) or not isinstance(move_px, int) or move_px < 4 or move_px % 4):
             raise ConfigError(f"motion_compensation needs a move of a whole multiple of 4 input px (two stride-2 convs), got move_px={move_px!r}")
         if in_channels < 1:
@@ -136,6 +145,7 @@ class ArmNet(nn.Module):
             raise ConfigError(f"netx_value_scale must be a finite number > 0, got {netx_value_scale!r}")
         self.netx_value_scale = float(netx_value_scale)
         self.motion_compensation = bool(motion_compensation)
+        self.reference_state = bool(reference_state) or self.motion_compensation
         self.move_px = int(move_px)
         delta = dict(learnable=learnable_threshold, scale_grad=scale_grad, tau_grad=tau_grad)
         th_in = self.threshold if input_threshold is None else float(input_threshold)
@@ -155,7 +165,7 @@ class ArmNet(nn.Module):
         layers["output"] = Output(100, n_actions)
         self.layers = nn.ModuleDict(layers)
         self._state_names = () if kind == "ann" else tuple(f"{n}_{p}" for n, layer in layers.items() for p in layer.state_names)
-        if motion_compensation:
+        if self.reference_state:
             # The compensated path computes every sum from the sender's reference (linearity), so
             # its state is the references alone: 18,244 floats for RGB 40 x 40, not 31,692.
             self._state_names = tuple(n for n in self._state_names if n.endswith("_ref"))
@@ -237,7 +247,7 @@ class ArmNet(nn.Module):
 
         ``ref`` is a delta encoder's reconstruction (what the next layer has received in sum),
         ``sigma`` a layer's running sum of its weighted inputs. Empty for the ANN; the references
-        alone with motion compensation (each sum is recomputed from them).
+        alone with ``reference_state`` or motion compensation (each sum is recomputed from them).
         """
         return self._state_names
 
@@ -314,8 +324,8 @@ class ArmNet(nn.Module):
             keep = ~reset[:, 0]
             state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
         params = self.quantized_parameters() if self.quantize_weights else {}
-        if self.motion_compensation:
-            if moves is None:
+        if self.reference_state:
+            if moves is None or not self.motion_compensation:  # no shift: the references stay put
                 moves = torch.full((B, T), NO_MOVE, dtype=torch.int64, device=x.device)
             return self._forward_compensated(x, state, reset, moves, counter, first if counter is not None else None,
                                              params, cost)
