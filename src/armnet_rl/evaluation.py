@@ -78,7 +78,7 @@ def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int
 
 @torch.no_grad()
 def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = None, batch: int | None = None,
-             count_activity: bool = True, view_cm: float | None = None) -> dict:
+             count_activity: bool = True, view_cm: float | None = None, trace: bool = False) -> dict:
     """One greedy episode from each start; returns metrics and per-start arrays.
 
     Args:
@@ -89,6 +89,9 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         batch: starts stepped together (default ``cfg.eval.batch``).
         view_cm: play the scenario at this one view side (cm); default the run's scenario,
             which for the varying scenario draws a view per episode.
+        trace: also record each episode's path and Q-values (``per_start["path_px"]``
+            ``[N, L + 1, 2]`` (x, y) px, the start first, and ``per_start["q"]`` ``[N, L, n_actions]``;
+            ``L`` = the longest episode, NaN after an episode's end), for :mod:`armnet_rl.diagnose`.
 
     Returns a dict with ``success_rate``, ``mean_error_cm``, ``median_error_cm``,
     ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``mean_fewest_steps`` (the fewest
@@ -110,6 +113,9 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     success = np.zeros(n, bool)
     steps = np.zeros(n, np.int64)
     views = np.zeros(n)
+    if trace:
+        path_px = np.full((n, scenario.longest_episode + 1, 2), np.nan)
+        q_trace = np.full((n, scenario.longest_episode, scenario.n_actions), np.nan)
     was_training = actor.training
     actor.eval()
     # The ANN spends all its MACs on every frame: there is nothing to count.
@@ -125,10 +131,16 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             td = env.reset()
             views[lo : lo + len(chunk)] = td["view_cm"].cpu().numpy()
             finished = torch.zeros(len(chunk), dtype=torch.bool)
-            for _ in range(scenario.longest_episode):
+            if trace:
+                path_px[lo : lo + len(chunk), 0] = td["position_px"].cpu().numpy()
+            for t in range(scenario.longest_episode):
                 td = act_on_unfinished(actor, td, finished)
                 out, td = env.step_and_maybe_reset(td)
                 nxt = out["next"].cpu()
+                if trace:
+                    going = lo + np.flatnonzero(~finished.numpy())
+                    path_px[going, t + 1] = nxt["position_px"].numpy()[~finished.numpy()]
+                    q_trace[going, t] = out["action_value"].cpu().numpy()[~finished.numpy()]
                 done = nxt["done"].reshape(-1)
                 new = (done & ~finished).numpy()
                 if new.any():
@@ -170,6 +182,8 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
         "per_start": {"start_px": starts, "final_px": final_px, "error_cm": error_cm, "success": success,
                       "steps": steps, "fewest_steps": fewest, "view_cm": views},
     }
+    if trace:
+        result["per_start"].update(path_px=path_px, q=q_trace)
     result.update(_activity_fields(activity, qnet))
     return result
 

@@ -1,0 +1,48 @@
+"""python -m armnet_rl.diagnose: failing starts, why they fail, path optimality, the figure."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from armnet_rl.diagnose import FAILURE_KINDS, failure_kind
+
+ROOT = Path(__file__).resolve().parents[1]
+NAN = [np.nan, np.nan]
+
+
+def test_failure_kinds_tell_a_loop_from_wandering_and_leaving_the_panel():
+    loop = np.array([[0, 0], [4, 0], [0, 0], [4, 0], NAN], float)  # back and forth: a revisit
+    wander = np.array([[0, 0], [4, 0], [8, 0], [12, 0], NAN], float)
+    assert failure_kind(loop, steps=3, max_steps=3) == "loop"
+    assert failure_kind(wander, steps=3, max_steps=3) == "wander"
+    assert failure_kind(wander, steps=2, max_steps=3) == "left_panel"  # ended before the limit, not centred
+
+
+def test_diagnosis_of_a_shipped_policy(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.diagnose", "run=pretrained/far_ann", "eval.starts=48",
+                        f"out={tmp_path}", "max_paths=5"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "diagnosis.json").read_text())
+    assert d["n_starts"] == 48 and (tmp_path / "diagnosis.png").stat().st_size > 10_000
+    assert len(d["failing"]) == round((1 - d["success_rate"]) * 48)
+    assert sum(d["failure_kinds"].values()) == len(d["failing"]) and set(d["failure_kinds"]) == set(FAILURE_KINDS)
+    assert 0.0 <= d["first_move_closer"] <= 1.0 and 0.0 <= d["optimal_path_rate"] <= 1.0
+    assert d["mean_excess_steps"] >= 0 and d["mean_steps"] >= d["mean_fewest_steps"] - d["mean_excess_steps"] - 1e-9
+    # The shipped far ANN centres 99.5% of its grid (eval.json): its first moves mostly go the right way.
+    assert d["first_move_closer"] > 0.9
+    assert "centred of 48 starts" in r.stdout
+
+
+@pytest.mark.parametrize("args, match", [
+    (["max_paths=-3"], "max_paths='-3' is not valid"),
+    (["run=/nonexistent/run"], "is not a directory"),
+    ([], "missing run=PATH"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, match):
+    argv = args if any(a.startswith("run=") for a in args) or not args else ["run=pretrained/far_ann", *args]
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.diagnose", *argv], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
