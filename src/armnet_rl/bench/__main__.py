@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m armnet_rl.bench {env,model,train,deploy,peer}`` prints one JSON object.
+"""Benchmarks: ``python -m armnet_rl.bench {env,model,train,deploy,peer,checkpoint}`` prints one JSON object.
 
 Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
 """
@@ -8,7 +8,7 @@ import importlib
 import json
 import sys
 
-COMMANDS = ("env", "model", "train", "deploy", "peer")
+COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint")
 
 
 def main(argv: list[str] | None = None) -> int:
