@@ -16,10 +16,15 @@ SB3 is an optional extra: ``pip install -e '.[peer]'``. Printed (one JSON object
                     curve [[frames, validation success], ...], frames_to_99 and train_s_to_99
                     (the first evaluation at >= 99%; null if none), peak_rss_mb, bytes_per_transition
   ratio_train_s     armnet_rl's train_s / SB3's (the target: <= 0.5)
+  network_floor_s   the network's own work at the same schedule, measured after both sides on one
+                    thread (total, updates, acting_batch1): (frames / 10) bare DQN updates of ArmNet's shape in plain torch (target
+                    forward, forward and backward, gradient clip, Adam) on batches of 32 RGB frames,
+                    plus a batch-1 forward per frame (acting). Neither side can train faster.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -214,9 +219,51 @@ def main(argv: list[str]) -> dict:
                 raise RuntimeError(f"bench peer --side {s} failed (exit {p.returncode}):\n{stderr[-3000:]}")
             out[s] = json.loads(Path(f"{d}/{s}.json").read_text())
     out["ratio_train_s"] = round(out["armnet_rl"]["train_s"] / out["sb3"]["train_s"], 3)
+    out["network_floor_s"] = network_floor_s(args.frames)
     out["settings"] = {"frames": args.frames, "eval_every": args.eval_every, "eval_starts": args.eval_starts,
                        "seed": args.seed, "threads": 1, "cpu": _cpu()}
     return out
+
+
+def network_floor_s(frames: int, frames_per_update: int = 10, batch: int = 32, timed: int = 200) -> dict:
+    """Seconds of bare network work that ``frames`` frames of either side's DQN need (module doc)."""
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Conv2d(3, 24, 3, 2), nn.ReLU(), nn.Conv2d(24, 36, 3, 2), nn.ReLU(), nn.Conv2d(36, 36, 3, 1),
+                        nn.ReLU(), nn.Flatten(), nn.Linear(1764, 100), nn.Tanh(), nn.Linear(100, 4))
+    target = copy.deepcopy(net)
+    optim = torch.optim.Adam(net.parameters(), lr=1e-3)
+    obs = torch.randint(0, 256, (batch, 3, 40, 40), dtype=torch.uint8)
+    action = torch.randint(0, 4, (batch, 1))
+    reward = torch.rand(batch)
+
+    def update():
+        with torch.no_grad():
+            y = reward + 0.95 * target(obs.float() / 255).max(1).values
+        q = net(obs.float() / 255).gather(1, action).squeeze(1)
+        loss = nn.functional.smooth_l1_loss(q, y)
+        optim.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        optim.step()
+
+    def act():
+        with torch.no_grad():
+            net(obs[:1].float() / 255)
+
+    def seconds(fn, n):
+        for _ in range(10):
+            fn()
+        best = math.inf
+        for _ in range(3):  # the best of three: the floor, not the noise
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best = min(best, (time.perf_counter() - t0) / n)
+        return best
+
+    updates, acting = seconds(update, timed) * frames / frames_per_update, seconds(act, timed) * frames
+    return {"total": round(updates + acting, 1), "updates": round(updates, 1), "acting_batch1": round(acting, 1)}
 
 
 def _cpu() -> str:
