@@ -191,6 +191,16 @@ def test_quantize_weights_runs_the_8bit_weights_with_straight_through_gradients(
             # The quantised values become a plain net's parameters.
             ref.layers[name].synapse.weight.copy_(params[name]["weight"])
             ref.layers[name].synapse.bias.copy_(params[name]["bias"])
+    if kind == "sigma_delta":
+        # The delta thresholds as the file holds them: vThMant / c (the input's on whole grey levels).
+        thresholds = qat.quantized_thresholds()
+        factors = qat.netx_factors()
+        assert thresholds["input"] == 127.5 / 255  # the file's ceil(0.5 x 255) = 128 grey levels, less half a level
+        for name in ("conv1", "conv2", "conv3", "dense1"):
+            c = float(factors[name][1])
+            assert thresholds[name] == round(0.5 * c) / c
+        for name, th in thresholds.items():
+            (ref.layers[name].delta if name == "input" else ref.layers[name].neuron.delta).threshold = th
     float_net = copy.deepcopy(qat)
     float_net.quantize_weights = False
     frames = sliding_frames(T=4)

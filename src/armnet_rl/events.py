@@ -128,6 +128,9 @@ class EventDrivenArmNet:
         self.dense_activation = net.dense_activation
         self.thresholds = {"input": _threshold(net.layers["input"].delta)}
         self.thresholds.update({n: _threshold(net.layers[n].neuron.delta) for n in (*_CONVS, "dense1")})
+        if net.quantize_weights:  # as ArmNet's forward: the thresholds on the netx file's grid
+            with torch.no_grad():
+                self.thresholds = {n: float(th) for n, th in net.quantized_thresholds().items()}
         self.bias = {n: f32[n]["bias"] for n in SYNAPSES}
         self.tables: dict[str, _ConvTables] = {}
         shape = self.in_shape

@@ -45,7 +45,7 @@ from .onnx_export import export_onnx
 from .overrides import help_text, split_args
 from .qnet import STEP_KEY, SigmaDeltaQNet
 from .reevaluate import load_run, trained_weights
-from .sdnn import bias_value, weight_mantissa
+from .sdnn import bias_value, threshold_value, weight_mantissa
 
 __all__ = ["export_netx", "check_netx_run", "play_netx_episodes", "netx_reference",
            "netx_scaling", "NETX_LAYERS"]
@@ -228,8 +228,7 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float | None = N
                 _bytes(g, "type", "input")
                 g["shape"] = np.array(shape)
                 _bytes(g, "neuron/type", "SDNN")
-                # Integer inputs: |d| >= ceil(t) is |d| >= t (the tolerance keeps 0.5 x 255 / 255 at 1).
-                g["neuron/vThMant"] = max(0, math.ceil(th_in * INPUT_SCALE - 1e-9))
+                g["neuron/vThMant"] = threshold_value(th_in, INPUT_SCALE, integers=True)
                 g.attrs["armnet_value_scale"] = INPUT_SCALE
                 g.attrs["armnet_threshold"] = th_in
             elif name == "flatten":
@@ -258,7 +257,7 @@ def export_netx(net: ArmNet, path: str | Path, max_value_scale: float | None = N
                 else:
                     bias = _bias_value(syn.bias, c)
                     th = _threshold(block.neuron.delta)
-                    vth = int(math.floor(th * c + 0.5))
+                    vth = threshold_value(th, float(c))
                     if np.abs(bias).max(initial=0) >= NETX_BIAS_LIMIT or vth >= NETX_BIAS_LIMIT:
                         raise ConfigError(f"{name}'s scaled bias {np.abs(bias).max():.3g} or threshold {vth} is not below "
                                          f"2**19 (netx shifts both by 12 into Lava's int32): lower max_value_scale")

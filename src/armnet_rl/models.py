@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from .errors import ConfigError
 from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
-                   NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
+                   NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, threshold_value, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
 
 KINDS = ("ann", "sigma_delta")
 DENSE_ACTIVATIONS = ("tanh", "relu")
@@ -240,6 +240,27 @@ class ArmNet(nn.Module):
             out[name] = {"weight": w, "bias": b}
         return out
 
+    def quantized_thresholds(self) -> dict[str, Tensor | float]:
+        """``{layer: threshold}`` of every delta encoder as the netx file holds it, in this net's
+        units: ``vThMant / c`` (:func:`~armnet_rl.sdnn.threshold_value`; the input's, on whole grey
+        levels, ``(vThMant - 0.5) / 255``). A learnable threshold keeps its gradient (straight-through). Without this, QAT
+        trained thresholds the file then rounded by up to half a step of ``1 / c``: at value
+        scale 64 the simulator took the model's action on 92.0% of a check's steps, 98.9% with
+        the thresholds rounded."""
+        factors = self.netx_factors()
+        scales = {"input": (INPUT_SCALE, True), **{n: (float(factors[n][1]), False) for n in SYNAPSES if n != "output"}}
+        out = {}
+        for name, (c, integers) in scales.items():
+            block = self.layers[name]
+            delta = block.delta if name == "input" else block.neuron.delta
+            th = delta.threshold.clamp(min=0.0) if delta.learnable else max(float(delta.threshold), 0.0)
+            v = threshold_value(float(th), c, integers)
+            # The input's frames are whole grey levels: halfway below the file's integer threshold
+            # fires on the same changes and leaves float rounding a margin (at it, it would not).
+            q = (max(v - 0.5, 0.0) if integers else v) / c
+            out[name] = torch.tensor(q, dtype=th.dtype) + (th - th.detach()) if delta.learnable else q
+        return out
+
     # ----- state ---------------------------------------------------------------------------
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -324,6 +345,9 @@ class ArmNet(nn.Module):
             keep = ~reset[:, 0]
             state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
         params = self.quantized_parameters() if self.quantize_weights else {}
+        if self.quantize_weights:  # the delta encoders' thresholds on the file's grid too
+            for name, th in self.quantized_thresholds().items():
+                params.setdefault(name, {})["threshold"] = th
         if self.reference_state:
             if moves is None or not self.motion_compensation:  # no shift: the references stay put
                 moves = torch.full((B, T), NO_MOVE, dtype=torch.int64, device=x.device)
@@ -397,7 +421,7 @@ class ArmNet(nn.Module):
             if name in self._mc_shifts:
                 ref = shift_frames(ref, move, self._mc_shifts[name])
             old = ref
-            events, out = delta(x.unsqueeze(1), {"ref": ref})
+            events, out = delta(x.unsqueeze(1), {"ref": ref}, threshold=params.get(name, {}).get("threshold"))
             new[f"{name}_ref"] = out["ref"]
             # What the next layer has reconstructed, with the events' gradient (straight-through).
             x = out["ref"] + (events[:, 0] - events[:, 0].detach())

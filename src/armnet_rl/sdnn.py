@@ -133,9 +133,12 @@ class Delta(nn.Module):
         th = float(self.threshold) if self.learnable else self.threshold
         return f"threshold={th:g}, learnable={self.learnable}"
 
-    def forward(self, x: Tensor, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None) -> tuple[Tensor, State]:
+    def forward(self, x: Tensor, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None,
+                threshold: Tensor | float | None = None) -> tuple[Tensor, State]:
         """Encode ``x [B, T, ...]`` into events ``[B, T, ...]`` (zero where nothing is sent).
 
+        ``threshold``: use this one instead of the encoder's own (``ArmNet(quantize_weights=True)``
+        passes it rounded on the netx file's grid, with the own one's gradient).
         Returns ``(events, {"ref": x_hat[T-1]})``.
         """
         _check_sequence(x, 3, "Delta")
@@ -143,12 +146,14 @@ class Delta(nn.Module):
         ref = torch.zeros_like(x[:, 0]) if state is None else state["ref"].detach().to(x.dtype)
         # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
         exact = x - _previous(x, ref, reset)
-        if not self.learnable and self.threshold == 0.0:
+        if threshold is None:
+            threshold = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
+        if not self.learnable and float(threshold) == 0.0:
             # Nothing is held back: the events are the exact changes, no loop needed.
             return exact, {"ref": x[:, -1].detach()}
 
-        th = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
-        th_value = th.detach() if self.learnable else th
+        th = threshold
+        th_value = th.detach() if isinstance(th, Tensor) else th
         x_in = x.detach()
         events, deltas = [], []
         for t in range(x.shape[1]):
@@ -216,12 +221,15 @@ class SigmaDelta(nn.Module):
         self.activation = activation
         self.delta = Delta(threshold, **delta_kwargs)
 
-    def forward(self, z: Tensor, bias: Tensor | None, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None) -> tuple[Tensor, State]:
-        """``z [B, T, ...]``: synapse outputs of the incoming events. Returns ``(events, state)``."""
+    def forward(self, z: Tensor, bias: Tensor | None, state: Mapping[str, Tensor] | None = None, reset: Tensor | None = None,
+                threshold: Tensor | float | None = None) -> tuple[Tensor, State]:
+        """``z [B, T, ...]``: synapse outputs of the incoming events. Returns ``(events, state)``.
+        ``threshold``: the delta encoder's, if not its own (:meth:`Delta.forward`)."""
         s, sigma_state = self.sigma(z, None if state is None else {"acc": state["sigma"]}, reset)
         if bias is not None:
             s = s + bias
-        events, delta_state = self.delta(self.activation(s), None if state is None else {"ref": state["ref"]}, reset)
+        events, delta_state = self.delta(self.activation(s), None if state is None else {"ref": state["ref"]}, reset,
+                                         threshold)
         return events, {"sigma": sigma_state["acc"], "ref": delta_state["ref"]}
 
 
@@ -440,6 +448,14 @@ def bias_value(bias: Tensor, c: Tensor | float) -> Tensor:
     return torch.round(bias.detach().double() * c)
 
 
+def threshold_value(threshold: float, c: float, integers: bool = False) -> int:
+    """netx's ``vThMant`` of a delta threshold (model units) at value scale ``c``: ``round(c t)``.
+    ``integers``: the input's, which compares whole grey levels: ``ceil(c t)`` (on integers,
+    ``|d| >= ceil(t)`` is ``|d| >= t``; the tolerance keeps ``0.5 x 255 / 255`` at 1)."""
+    threshold = max(float(threshold), 0.0)
+    return max(0, math.ceil(threshold * c - 1e-9)) if integers else int(math.floor(threshold * c + 0.5))
+
+
 def fake_quantize(value: Tensor, mantissa: Tensor, unit: Tensor | float) -> Tensor:
     """``mantissa / unit`` in ``value``'s dtype, with the gradient of ``value`` (straight-through).
 
@@ -487,8 +503,8 @@ class Input(Block):
     def plain(self, x: Tensor) -> Tensor:
         return x
 
-    def forward(self, x, state=None, reset=None):
-        return self.delta(x, state, reset)
+    def forward(self, x, state=None, reset=None, *, threshold=None):
+        return self.delta(x, state, reset, threshold)
 
 
 class Flatten(Block):
@@ -575,12 +591,12 @@ class Conv(_Synapse):
         k, s = self.synapse.kernel_size[0], self.synapse.stride[0]
         return (self.synapse.out_channels, (h - k) // s + 1, (w - k) // s + 1)
 
-    def forward(self, x, state=None, reset=None, *, weight=None, bias=None):
+    def forward(self, x, state=None, reset=None, *, weight=None, bias=None, threshold=None):
         _check_sequence(x, 5, "Conv")
         w, b = self._params(weight, bias)
         # Linear synapse: one conv over all B*T event frames, no bias (it joins after sigma).
         z = F.conv2d(x.flatten(0, 1), w, None, self.synapse.stride).unflatten(0, x.shape[:2])
-        return self.neuron(z, b.view(-1, 1, 1), state, reset)
+        return self.neuron(z, b.view(-1, 1, 1), state, reset, threshold)
 
     def _fan_out(self, in_shape):
         _, h, w = in_shape
@@ -625,10 +641,10 @@ class Dense(_Linear):
     def plain(self, x: Tensor, *, weight: Tensor | None = None, bias: Tensor | None = None) -> Tensor:
         return self.neuron.activation(F.linear(x, *self._params(weight, bias)))
 
-    def forward(self, x, state=None, reset=None, *, weight=None, bias=None):
+    def forward(self, x, state=None, reset=None, *, weight=None, bias=None, threshold=None):
         _check_sequence(x, 3, "Dense")
         w, b = self._params(weight, bias)
-        return self.neuron(F.linear(x, w), b, state, reset)
+        return self.neuron(F.linear(x, w), b, state, reset, threshold)
 
 
 class Output(_Linear):
