@@ -25,8 +25,11 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
         assert side["train_s"] > 0 and side["frames_per_s"] == pytest.approx(side["frames"] / side["train_s"], rel=0.01)
         assert [c[0] for c in side["curve"]] == sorted(c[0] for c in side["curve"]) and len(side["curve"]) >= 2
         assert all(0 <= c[1] <= 1 for c in side["curve"]) and side["peak_rss_mb"] > 0
-        # One uint8 RGB 40 x 40 frame and the next one per transition, plus a few bytes.
-        assert 2 * 3 * 40 * 40 <= side["bytes_per_transition"] < 2 * 3 * 40 * 40 + 400
+    # SB3 keeps a uint8 RGB 40 x 40 frame and the next one per transition; this project each frame
+    # once, in a ring 1.25 frames per transition plus a margin of two collector batches (armnet_rl.replay).
+    frame = 3 * 40 * 40
+    assert 2 * frame <= sb3["bytes_per_transition"] < 2 * frame + 400
+    assert 1.25 * frame < ours["bytes_per_transition"] < sb3["bytes_per_transition"]
     assert out["ratio_train_s"] == pytest.approx(ours["train_s"] / sb3["train_s"], rel=0.01)
 
 

@@ -237,8 +237,8 @@ def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acti
                 warm_up.append(greedy.float().mean())
             frames += data.numel()
             ended += int(data["next", "done"].sum())
-            # What the learner samples: the stored transitions, as the buffer keeps them.
-            stored = data.exclude(*p.exclude)
+            # What the learner samples: the stored transitions, as the buffer gives them back.
+            stored = p.agent.buffer[p.agent.store(data)].reshape(data.batch_size)
             with torch.no_grad():
                 q_learn = window(stored.select(*window.in_keys, strict=False).clone())["action_value"]
                 q_next = window(stored["next"].select(*window.in_keys, strict=False).clone())["action_value"]

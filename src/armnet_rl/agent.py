@@ -56,6 +56,7 @@ from torchrl.objectives import DQNLoss, HardUpdate
 from .envs import make_env
 from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
+from .replay import FrameStore, StackFrames
 from .scene import PanelScene, builtin_panel
 from .task import Scenario, scenario_from
 
@@ -68,6 +69,7 @@ __all__ = [
     "make_actor",
     "make_exploration",
     "make_collector",
+    "make_frame_store",
     "make_replay_buffer",
     "make_loss",
     "make_optimizer",
@@ -279,11 +281,31 @@ def buffer_exclude_keys(cfg, qnet) -> list:
     return keys
 
 
-def make_replay_buffer(cfg, run_dir: Path | None = None) -> TensorDictPrioritizedReplayBuffer:
-    """Prioritized replay (priorities from the TD error); frames stay uint8 in storage."""
+def buffer_capacity(cfg) -> int:
+    """Transitions the replay buffer holds: ``buffer.capacity``, or fewer when the run cannot fill it
+    (the storage is allocated, and checkpointed, whole)."""
+    return min(cfg.buffer.capacity, cfg.train.frames + cfg.collector.frames_per_batch)
+
+
+def make_frame_store(cfg, run_dir: Path | None = None) -> FrameStore:
+    """The frame ring behind the replay buffer (:mod:`armnet_rl.replay`): the fixed mode's stack
+    (``seq.frames``), the learner's window (``"frames"``), or the single frame of the other modes."""
+    if needs_window(cfg):
+        key, n, stacked = "frames", learner_window(cfg), True
+    elif cfg.seq.mode == "fixed":
+        key, n, stacked = "observation", cfg.seq.frames, True
+    else:
+        key, n, stacked = "observation", 1, False
+    scratch = Path(run_dir or ".") / "frame_storage" if cfg.buffer.storage == "memmap" else None
+    return FrameStore(key, n, stacked, buffer_capacity(cfg), cfg.collector.frames_per_batch,
+                      reserve=cfg.buffer.frame_reserve, scratch_dir=scratch)
+
+
+def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None) -> TensorDictPrioritizedReplayBuffer:
+    """Prioritized replay (priorities from the TD error) of transitions whose frames live in
+    ``frames``; sampling puts the frame stacks back (:class:`~armnet_rl.replay.StackFrames`)."""
     b = cfg.buffer
-    # The storage is allocated (and checkpointed) whole: no bigger than the run can fill.
-    capacity = min(b.capacity, cfg.train.frames + cfg.collector.frames_per_batch)
+    capacity = buffer_capacity(cfg)
     if b.storage == "memmap":
         scratch = Path(run_dir or ".") / "buffer_storage"
         storage = LazyMemmapStorage(capacity, scratch_dir=scratch)
@@ -291,6 +313,7 @@ def make_replay_buffer(cfg, run_dir: Path | None = None) -> TensorDictPrioritize
         storage = LazyTensorStorage(capacity)
     return TensorDictPrioritizedReplayBuffer(
         alpha=b.alpha, beta=b.beta_start, storage=storage, batch_size=b.batch_size, priority_key="td_error",
+        transform=StackFrames(frames),
     )
 
 
@@ -318,8 +341,19 @@ class Agent:
     target: HardUpdate
     optim: torch.optim.Optimizer
     buffer: TensorDictPrioritizedReplayBuffer
+    frames: FrameStore
     qnet: TensorDictModuleBase | None = None  # for the sparsity loss (loss.synops_weight)
+    exclude: tuple = ()  # keys of a collector batch that the buffer does not keep (buffer_exclude_keys)
     updates: int = 0
+
+    def store(self, data: TensorDictBase) -> torch.Tensor:
+        """Add a collector batch ``[E, T]``: its new frames to the frame ring, its transitions
+        (without their frame stacks) to the buffer; returns the buffer rows written ``[E * T]``
+        (environment-major, as ``data.reshape(-1)``)."""
+        rows = self.frames.add(data.exclude(*self.exclude))
+        index = self.buffer.extend(rows)
+        self.frames.check(index, rows)
+        return index
 
     def anneal_beta(self, frames: int) -> float:
         """Importance-sampling exponent, linear from beta_start to beta_end over the budget."""
@@ -342,12 +376,14 @@ class Agent:
         return lr
 
     def bytes_per_transition(self) -> int:
-        """Bytes one stored transition takes in the replay buffer (frames are uint8)."""
+        """Bytes the replay buffer holds per transition of its capacity: a transition's row
+        (everything but its frames, which are frame numbers) and its share of the frame ring."""
         storage = self.buffer.storage
         if len(storage) == 0:
             return 0
         one = storage[0]
-        return int(sum(t.numel() * t.element_size() for t in one.values(True, True)))
+        row = sum(t.numel() * t.element_size() for t in one.values(True, True))
+        return int(row + self.frames.frame_bytes() / storage.max_size)
 
     def update(self, measure: bool = True) -> dict[str, float]:
         """One optimisation step on a prioritized sample; returns its loss, gradient norm and the

@@ -11,6 +11,8 @@ The buffer's rows are not rewritten at every checkpoint: :class:`RowSegments`, T
 checkpointer hook, writes only the rows added since the previous checkpoint, as one segment under
 ``checkpoints/buffer-rows/``, and the dump lists the segments that rebuild the storage. A 40k run
 so writes its buffer once (it wrote the whole preallocated storage at each of its 4 checkpoints).
+The frame ring behind the buffer (:mod:`armnet_rl.replay`) is checkpointed the same way, under
+``checkpoints/frame-rows/``, and its counters go into ``last.pt``.
 ``p`` below is a run's ``training.Parts``.
 """
 from __future__ import annotations
@@ -33,6 +35,7 @@ __all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "
 
 CHECKPOINT_VERSION = 1
 ROWS_DIR = "buffer-rows"  # under checkpoints/: the replay buffer's row segments
+FRAME_ROWS_DIR = "frame-rows"  # under checkpoints/: the frame ring's (armnet_rl.replay)
 
 
 class RowSegments(StorageCheckpointerBase):
@@ -90,13 +93,19 @@ class RowSegments(StorageCheckpointerBase):
                 shutil.rmtree(seg, ignore_errors=True)
 
 
-def _row_segments(p, ckdir: Path) -> RowSegments:
-    """The buffer storage's :class:`RowSegments`, installed on first use."""
-    storage = p.agent.buffer.storage
+def _row_segments(storage, rows_dir: Path, written) -> RowSegments:
+    """``storage``'s :class:`RowSegments` (writing under ``rows_dir``), installed on first use."""
     if not isinstance(storage.checkpointer, RowSegments):
-        writer = p.agent.buffer._writer
-        storage.checkpointer = RowSegments(ckdir / ROWS_DIR, lambda: writer._write_count)
+        storage.checkpointer = RowSegments(rows_dir, written)
     return storage.checkpointer
+
+
+def _buffers(p, ckdir: Path) -> list[tuple[object, RowSegments, str]]:
+    """The transition buffer and the frame ring, each with its :class:`RowSegments` and the
+    subfolder of the dump that holds it."""
+    writer, frames = p.agent.buffer._writer, p.agent.frames
+    return [(p.agent.buffer, _row_segments(p.agent.buffer.storage, ckdir / ROWS_DIR, lambda: writer._write_count), "."),
+            (frames.ring, _row_segments(frames.ring.storage, ckdir / FRAME_ROWS_DIR, lambda: frames.written), "frames")]
 
 
 def _task(env):
@@ -136,17 +145,20 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
     }
     if p.cfg.train.checkpoint_buffer:
         name = f"buffer-{frames}"
-        rows = _row_segments(p, ckdir)
+        buffers = _buffers(p, ckdir)
         with atomic_dir(ckdir / name) as tmp:
-            p.agent.buffer.dumps(tmp)
+            for buffer, _, sub in buffers:
+                buffer.dumps(tmp / sub)
         payload["buffer_dir"] = name
+        payload["frames_state"] = p.agent.frames.state_dict()
     save_torch(payload, ckdir / "last.pt")
     # Older buffers and replaced row segments go only once last.pt points past them.
     for old in ckdir.glob("buffer-*"):
         if old.name not in (payload["buffer_dir"], ROWS_DIR):
             shutil.rmtree(old, ignore_errors=True)
     if p.cfg.train.checkpoint_buffer:
-        rows.remove_unlisted()
+        for _, rows, _ in buffers:
+            rows.remove_unlisted()
     return ckdir / "last.pt"
 
 
@@ -187,8 +199,9 @@ def restore(p, payload: dict, run_dir: Path) -> int:
         if not dump.is_dir():
             raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
                            "deletes it once a run has finished): an exact resume needs it; start a new run instead")
-        _row_segments(p, run_dir / "checkpoints")
-        p.agent.buffer.loads(dump)
+        for buffer, _, sub in _buffers(p, run_dir / "checkpoints"):
+            buffer.loads(dump / sub)
+        p.agent.frames.load_state_dict(payload["frames_state"])
     p.best = payload.get("best")
     r = payload["rng"]
     torch.set_rng_state(r["torch"])

@@ -111,6 +111,9 @@ class CollectorConfig:
 class BufferConfig:
     capacity: int = 100_000
     storage: str = "memory"  # memory | memmap (LazyMemmapStorage under the run dir)
+    # Frames the frame ring keeps beyond one per transition, for episode starts, as a fraction of
+    # the capacity: enough while episodes average at least 1 / frame_reserve steps (armnet_rl.replay).
+    frame_reserve: float = 0.25
     batch_size: int = 32
     alpha: float = 0.0  # prioritisation exponent; 0 samples uniformly (see README, Training), 0.6 is PER's usual
     beta_start: float = 0.4
@@ -247,6 +250,7 @@ def validate(cfg: DictConfig | Config) -> None:
         _positive(c.model.input_levels, "model.input_levels", allow_zero=True)
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
+    _positive(c.buffer.frame_reserve, "buffer.frame_reserve", allow_zero=True)
     for name in ("seq.max_len", "seq.window"):
         if _get(c, name) is not None:
             _positive(_get(c, name), name)

@@ -15,7 +15,7 @@ import random
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +46,6 @@ class Parts:
     egreedy: object
     collector: object
     agent: A.Agent
-    exclude: list = field(default_factory=list)
     # The weights that did best on the validation starts so far: {"frames", "success_rate",
     # "mean_error_cm", "model"}; None before the first periodic evaluation.
     best: dict | None = None
@@ -69,9 +68,10 @@ def build(cfg, run_dir: Path) -> Parts:
     value = A.make_value_network(cfg, qnet, env.action_spec)
     loss, target = A.make_loss(cfg, value)
     optim = A.make_optimizer(cfg, loss)
-    buffer = A.make_replay_buffer(cfg, run_dir)
-    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, A.Agent(cfg, loss, target, optim, buffer, qnet),
-                 A.buffer_exclude_keys(cfg, qnet))
+    frames = A.make_frame_store(cfg, run_dir)
+    buffer = A.make_replay_buffer(cfg, frames, run_dir)
+    agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet))
+    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
 
 
 def collect(p: Parts, it, frames: int):
@@ -152,7 +152,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
             n = data.numel()
             frames += n
             p.egreedy.step(n)
-            p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+            p.agent.store(data)
             row = {"frames": frames, "epsilon": float(p.egreedy.eps)}
             row.update(batch_metrics(data))
             if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:

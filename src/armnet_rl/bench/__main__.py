@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m armnet_rl.bench {env,model,train,deploy,peer,checkpoint}`` prints one JSON object.
+"""Benchmarks: ``python -m armnet_rl.bench {env,model,train,deploy,peer,checkpoint,replay}`` prints one JSON object.
 
 Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
 """
@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import importlib
 import json
+import logging
 import sys
 
-COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint")
+COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -20,6 +21,8 @@ def main(argv: list[str] | None = None) -> int:
     from ..cli import exit_on_user_error
 
     module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
+    # TorchRL (once imported) logs its storages' sizes on stdout, where the JSON goes.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
         result = module.main(argv[1:])
     print(json.dumps(result, indent=2))

@@ -48,7 +48,7 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
     try:
         it = iter(p.collector)
         data = next(it)  # the random warm-up batch fills the buffer
-        p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+        p.agent.store(data)
         n_updates = updates_per_batch(cfg)
         net_time[0] = 0.0
         done, t0 = 0, time.perf_counter()
@@ -56,7 +56,7 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
             data = next(it)
             done += data.numel()
             p.egreedy.step(data.numel())
-            p.agent.buffer.extend(data.reshape(-1).exclude(*p.exclude))
+            p.agent.store(data)
             for i in range(n_updates):
                 p.agent.update(measure=i == n_updates - 1)  # as training.run
         total = time.perf_counter() - t0

@@ -1,0 +1,167 @@
+"""The replay buffer's camera frames, each stored once.
+
+A fixed-mode observation is the last N camera frames, ``[N, C, H, W]`` uint8 (N = ``seq.frames``;
+a 40 x 40 px RGB frame is 4.8 kB). Stored as the collector hands them over, a transition holds
+2N frames (its observation and its next observation) and each camera frame sits in 2N
+transitions: 48 kB per transition at N = 5. Here each frame goes once into a *frame ring*, a
+TorchRL storage of single frames ``[C, H, W]``, and a transition keeps the numbers of its N + 1
+frames in ``"frame_ids"`` ``[N + 1]`` int64: the observation's N frames, oldest first, then the
+next observation's newest. The buffer's :class:`StackFrames` transform rebuilds both stacks when
+a batch is sampled (observation: frames ``ids[:N]``, next observation: ``ids[1:]``), bit for bit
+the stacks the collector gave, since an observation is the previous one shifted by one frame and
+an episode's first is its reset frame repeated N times (``CatFrames(padding="same")``).
+
+The same serves the variable mode's learner window (key ``"frames"``, N = the window) and
+single-frame observations (N = 1; the frame has no time dimension), where each frame is shared
+by the transition it ends and the one it starts.
+
+A frame's number counts the frames the ring was given since the run began; its place in the
+ring is that number modulo the ring's capacity, since the ring is written in order. The ring
+holds the transition buffer's capacity in frames (each transition brings one new frame, its
+next observation's), plus ``reserve`` x capacity for episode starts (a reset frame is no
+transition's next frame) and ``(N + 1)`` collector batches for the frames of transitions in
+flight. A run whose episodes average fewer than ``1 / reserve`` steps over a whole buffer would
+overwrite frames that stored transitions still use: :meth:`FrameStore.check` stops it with a
+message instead (``buffer.frame_reserve``).
+
+This module knows nothing of the config, the network or the env: only TensorDict keys.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Transform
+
+from .errors import RunError
+
+__all__ = ["FRAME_IDS", "FrameStore", "StackFrames"]
+
+FRAME_IDS = "frame_ids"
+
+
+class FrameStore:
+    """The frame ring of one replay buffer, and each env's frames carried between collector batches.
+
+    Args:
+        key: the observation key whose frames are stored (``"observation"`` or ``"frames"``);
+            ``("next", key)`` goes with it.
+        frames: N, frames per observation (1 for a single frame).
+        stacked: whether the observation has a time dimension (``[..., N, C, H, W]``) or is
+            one frame (``[..., C, H, W]``, N = 1).
+        capacity: the transition buffer's capacity (transitions).
+        frames_per_batch: transitions per collector batch (for the in-flight margin).
+        reserve: extra frames for episode starts, a fraction of ``capacity``.
+        scratch_dir: a folder for a memory-mapped ring (``buffer.storage=memmap``); None keeps
+            it in memory.
+    """
+
+    def __init__(self, key, frames: int, stacked: bool, capacity: int, frames_per_batch: int,
+                 reserve: float = 0.25, scratch_dir: Path | None = None):
+        if not stacked and frames != 1:
+            raise ValueError(f"a single-frame observation has 1 frame, got frames={frames}")
+        self.key, self.n, self.stacked = key, frames, stacked
+        self.reserve = reserve
+        self.capacity = capacity + math.ceil(reserve * capacity) + (frames + 1) * frames_per_batch
+        storage = (LazyTensorStorage(self.capacity) if scratch_dir is None
+                   else LazyMemmapStorage(self.capacity, scratch_dir=scratch_dir))
+        self.ring = TensorDictReplayBuffer(storage=storage)
+        self.written = 0  # frames given to the ring since the run began
+        self.carried: torch.Tensor | None = None  # [E, N]: each env's observation frames for its next step
+        self.oldest = torch.full((capacity,), torch.iinfo(torch.int64).max)  # per buffer row: its oldest frame
+
+    # ------------------------------------------------------------------ writing
+    def add(self, data: TensorDictBase) -> TensorDictBase:
+        """Put the new frames of a collector batch ``[E, T]`` into the ring and return the batch
+        flattened to ``[E * T]``, with ``"frame_ids"`` instead of the two frame stacks.
+
+        Per env, the observation of a step is the previous one's frames shifted by one, with the
+        previous step's next frame last; at an episode's first step (``"is_init"``) it is the
+        reset frame N times. Only reset frames and next frames are new.
+        """
+        E, T = data.batch_size
+        obs, nxt = data.get(self.key), data.get(("next", self.key))
+        start = data.get("is_init").reshape(E, T).clone()
+        count, new, ids = self.written, [], torch.empty(E, T, self.n + 1, dtype=torch.int64)
+        carried = self.carried
+        if carried is None:  # the run's first batch (or a resume without the buffer): each env's whole stack
+            first = obs[:, 0] if self.stacked else obs[:, 0].unsqueeze(1)
+            new.append(first.flatten(0, 1))
+            carried = torch.arange(count, count + E * self.n).reshape(E, self.n)
+            count += E * self.n
+            start[:, 0] = False
+        if self.stacked:
+            obs, nxt = obs[:, :, -1], nxt[:, :, -1]  # the newest frame of each stack
+        for t in range(T):  # T steps of all E envs at once (10 with the defaults)
+            s = start[:, t]
+            k = int(s.sum())
+            if k:
+                carried = carried.clone()
+                carried[s] = torch.arange(count, count + k).unsqueeze(1).expand(k, self.n)
+                new.append(obs[s, t])
+                count += k
+            next_ids = torch.arange(count, count + E)
+            new.append(nxt[:, t])
+            count += E
+            ids[:, t, :self.n] = carried
+            ids[:, t, self.n] = next_ids
+            carried = torch.cat([carried[:, 1:], next_ids.unsqueeze(1)], dim=1)
+        frames = torch.cat(new)
+        self.ring.extend(TensorDict({"frame": frames}, batch_size=[frames.shape[0]]))
+        self.written, self.carried = count, carried
+        rows = data.exclude(self.key, ("next", self.key)).reshape(-1)
+        rows.set(FRAME_IDS, ids.reshape(E * T, self.n + 1))
+        return rows
+
+    def check(self, index: torch.Tensor, rows: TensorDictBase) -> None:
+        """Note the buffer rows ``index`` just written with ``rows``; stop the run if any stored
+        transition now needs a frame the ring has overwritten."""
+        self.oldest[index] = rows.get(FRAME_IDS)[:, 0]
+        needed = min(int(self.oldest.min()), int(self.carried.min()))
+        if needed < self.written - self.capacity:
+            raise RunError(
+                f"the replay buffer's frame ring overwrote frames that stored transitions need: the buffer held more "
+                f"episode starts than buffer.frame_reserve={self.reserve} x its capacity; start again with a larger "
+                f"buffer.frame_reserve (episodes of k steps on average need 1/k)")
+
+    # ------------------------------------------------------------------ reading
+    def stacks(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The observations and next observations of transitions with frame numbers ``ids``
+        ``[B, N + 1]``: two ``[B, N, C, H, W]`` (``[B, C, H, W]`` unstacked) uint8 tensors."""
+        frames = self.ring.storage[(ids % self.capacity).reshape(-1)].get("frame")
+        frames = frames.reshape(*ids.shape, *frames.shape[1:])
+        obs, nxt = frames[:, :-1], frames[:, 1:]
+        return (obs, nxt) if self.stacked else (obs[:, 0], nxt[:, 0])
+
+    def frame_bytes(self) -> int:
+        """Bytes the ring holds (allocated: all its capacity)."""
+        if len(self.ring) == 0:
+            return 0
+        one = self.ring.storage[0].get("frame")
+        return self.capacity * one.numel() * one.element_size()
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"written": self.written, "carried": self.carried, "oldest": self.oldest.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.written, self.carried = state["written"], state["carried"]
+        self.oldest = state["oldest"].clone()
+
+
+class StackFrames(Transform):
+    """The replay buffer's transform: a sampled batch gets its observation and next observation
+    back from ``"frame_ids"`` (:meth:`FrameStore.stacks`)."""
+
+    def __init__(self, store: FrameStore):
+        super().__init__(in_keys=[], out_keys=[])
+        self.store = store
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        obs, nxt = self.store.stacks(td.get(FRAME_IDS))
+        td.set(self.store.key, obs)
+        td.set(("next", self.store.key), nxt)
+        return td

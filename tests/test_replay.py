@@ -1,0 +1,87 @@
+"""The replay buffer stores each camera frame once and gives back the collector's frame stacks."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from armnet_rl.errors import RunError
+from test_training import make_cfg
+
+# Few envs and two steps per batch (a stack of 5 spans three batches), short episodes (many
+# resets), a buffer of 40 transitions that wraps several times in 30 batches.
+TINY = ["env.num_envs=4", "collector.frames_per_batch=8", "collector.init_random_frames=0", "env.max_steps=4",
+        "buffer.capacity=40", "train.frames=10000", "progress=false"]
+
+
+def _collect(cfg, tmp_path, batches: int):
+    from armnet_rl.training import build, collect
+
+    p = build(cfg, tmp_path)
+    it, frames = iter(p.collector), 0
+    try:
+        for _ in range(batches):
+            data = collect(p, it, frames)
+            frames += data.numel()
+            yield p, data
+    finally:
+        p.collector.shutdown()
+
+
+@pytest.mark.parametrize("mode", [("seq=fixed",), ("seq=variable",), ("model=ann", "seq=variable"),
+                                  ("seq=robot", "seq.learner=stored")],
+                         ids=["fixed", "window", "single", "stored"])
+def test_stacks_come_back_bit_for_bit(tmp_path, mode):
+    cfg = make_cfg("model=sigma_delta", *mode, *TINY)
+    expected, ended = {}, 0  # buffer row -> the observation and next observation the collector gave
+    for p, data in _collect(cfg, tmp_path, 30):
+        key = p.agent.frames.key
+        index = p.agent.store(data)
+        flat = data.reshape(-1)
+        for i, row in enumerate(index.tolist()):
+            expected[row] = (flat[key][i], flat["next", key][i])
+        ended += int(data["next", "done"].sum())
+        got = p.agent.buffer[index]
+        assert torch.equal(got[key], flat[key]) and torch.equal(got["next", key], flat["next", key])
+    assert ended >= 20 and p.agent.frames.written > p.agent.frames.capacity  # resets, and the ring wrapped
+    rows = sorted(expected)
+    got = p.agent.buffer[torch.tensor(rows)]  # every row still held, after the wrap-arounds
+    assert torch.equal(got[key], torch.stack([expected[r][0] for r in rows]))
+    assert torch.equal(got["next", key], torch.stack([expected[r][1] for r in rows]))
+    assert key not in p.agent.buffer.storage[0].keys()  # the rows hold frame numbers, not frames
+
+
+def test_fixed_mode_keeps_one_frame_per_transition(tmp_path):
+    cfg = make_cfg("model=sigma_delta", "seq=fixed", *TINY[:-2], "buffer.capacity=100000", "train.frames=40000")
+    for p, data in _collect(cfg, tmp_path, 1):
+        p.agent.store(data)
+    frame = 3 * 40 * 40
+    # 1.25 frames (the reserve for episode starts) and the in-flight margin, over 40k rows; a
+    # whole stack and the next one would be 10 frames.
+    assert frame * 1.25 < p.agent.bytes_per_transition() < frame * 1.25 + 400
+
+
+def test_too_many_episode_starts_stop_the_run(tmp_path):
+    cfg = make_cfg("model=ann", "seq=fixed", *TINY, "env.max_steps=1", "buffer.frame_reserve=0")
+    with pytest.raises(RunError, match="buffer.frame_reserve=0"):
+        for p, data in _collect(cfg, tmp_path, 40):
+            p.agent.store(data)
+
+
+def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "--capacity", "2000", "--samples", "5"],
+                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    frame = 3 * 40 * 40
+    assert out["capacity"] == 2000 and out["frames_written"] >= 2000  # each transition's next frame, and resets
+    assert out["stacks_bytes_per_transition"] > 10 * frame  # five frames and the next five
+    assert frame < out["bytes_per_transition"] < out["stacks_bytes_per_transition"] / 3
+    assert out["rss_full_mb"] > 0 and out["sample_ms"] > 0
+    bad = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "--capacity", "0"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--capacity must be >= 1, got 0" in bad.stderr
