@@ -32,3 +32,10 @@ clean-venv:
 .PHONY: check-lava
 check-lava: $(STAMP)
 	bash tools/check_lava.sh $(RUN)
+
+# A one-node Slurm cluster on this machine (Debian's slurm-wlm and munge, installed when missing;
+# needs root), a 2-job grid through hydra/launcher=slurm, and a requeued job that resumes from its
+# checkpoint. Removes its daemons and files on exit. See tools/check_slurm.sh.
+.PHONY: check-slurm
+check-slurm: $(STAMP)
+	bash tools/check_slurm.sh

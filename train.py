@@ -9,6 +9,7 @@ The configuration schema is ``armnet_rl/config.py``; the groups are under ``conf
 Bad configuration values exit with code 2 and one line on stderr.
 """
 from __future__ import annotations
+import os
 import sys
 from pathlib import Path
 
@@ -22,6 +23,14 @@ from armnet_rl.config import register, validate
 register()
 
 
+def restarted_by_slurm(run_dir) -> bool:
+    """A Slurm job that was requeued (preempted, or ``scontrol requeue``) runs again from the
+    start of its script; ``SLURM_RESTART_COUNT`` counts those restarts. It resumes from its own
+    checkpoint when it wrote one."""
+    return (int(os.environ.get("SLURM_RESTART_COUNT") or 0) > 0
+            and (Path(run_dir) / "checkpoints" / "last.pt").is_file())
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg) -> None:
     hc = HydraConfig.get()
@@ -30,12 +39,19 @@ def main(cfg) -> None:
         (Path(job_dir) / "FAILED").unlink(missing_ok=True)  # from an earlier try of this sweep
     summary = None
     with exit_on_user_error(job_dir=job_dir):
+        if not cfg.resume and restarted_by_slurm(hc.runtime.output_dir):
+            cfg.resume = True
         if not cfg.resume:  # (a resume validates the run's saved config instead)
             validate(cfg)
         # Imported only now, so that a bad value fails in a second, before TorchRL loads (~5 s).
         from armnet_rl.training import run
 
         summary = run(cfg, hc.runtime.output_dir)
+    if summary == {} and job_dir is not None and os.environ.get("SLURM_JOB_ID"):
+        # Stopped by a signal (a requeue or preemption sends SIGTERM) and checkpointed: end the job
+        # without a result, so that submitit's launcher waits for the requeued job instead of
+        # taking this one as done.
+        sys.exit(0)
     if summary:
         print(
             f"{summary['model']}/{summary['seq']}/{summary['env']}: {summary['success_rate']:.1%} of "

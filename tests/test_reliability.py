@@ -89,6 +89,27 @@ def test_sigterm_writes_a_checkpoint_and_says_how_to_resume(tmp_path, photo):
     assert not (run_dir / "eval.json").exists()
 
 
+def test_a_job_slurm_restarted_resumes_from_its_checkpoint(tmp_path, photo):
+    # A requeued Slurm job runs its script again, with SLURM_RESTART_COUNT >= 1 (tools/check_slurm.sh
+    # does it on a real one-node cluster): the run goes on from its checkpoint instead of frame 0.
+    from armnet_rl.training import run
+
+    run_dir = tmp_path / "run"
+    assert run(make_cfg(*RUN, *photo, "train.frames=320"), run_dir, interrupt_at=160) == {}
+    env = dict(os.environ, PYTHONWARNINGS="ignore", SLURM_RESTART_COUNT="1", SLURM_JOB_ID="7")
+    r = subprocess.run([sys.executable, "train.py", *RUN, *photo, "train.frames=320", f"hydra.run.dir={run_dir}"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"resuming {run_dir} at frame 160" in r.stderr
+    frames = [int(line.split(",")[0]) for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
+    assert frames == sorted(set(frames)) and frames[-1] == 320
+    # With the restart count but no checkpoint (a job requeued before its first one), a new run starts.
+    fresh = tmp_path / "fresh"
+    r = subprocess.run([sys.executable, "train.py", *RUN, *photo, "train.frames=160", f"hydra.run.dir={fresh}"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "resuming" not in r.stderr and (fresh / "eval.json").is_file()
+
+
 def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path, photo):
     from armnet_rl.training import run
 
