@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib
 import json
-import logging
+import os
 import sys
 
 COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
@@ -20,9 +20,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from ..cli import exit_on_user_error
 
+    # TorchRL logs its storages' sizes on stdout, where the JSON goes; it reads the level when imported.
+    os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
     module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
-    # TorchRL (once imported) logs its storages' sizes on stdout, where the JSON goes.
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
         result = module.main(argv[1:])
     print(json.dumps(result, indent=2))
