@@ -31,10 +31,24 @@ fi
 WORK=$(mktemp -d /tmp/armnet_slurm.XXXXXX)
 chmod 755 "$WORK"  # munged wants its socket's folders open to all
 PIDS=()
+STEPD_BEFORE=" $(pgrep -x slurmstepd | tr '\n' ' ') "  # a Slurm of the machine's own is left alone
 cleanup() {
+    # Jobs first (slurmstepd outlives slurmd), then the daemons, then whatever a job left running.
+    if [ -n "${SLURM_CONF:-}" ]; then
+        jobs=$(squeue -h -o %i 2>/dev/null || true)
+        if [ -n "$jobs" ]; then
+            scancel $jobs 2>/dev/null || true
+            for _ in $(seq 30); do [ -z "$(squeue -h -o %i 2>/dev/null || true)" ] && break; sleep 1; done
+        fi
+    fi
     for pid in "${PIDS[@]}"; do kill "$pid" 2>/dev/null || true; done
     sleep 1
     for pid in "${PIDS[@]}"; do kill -9 "$pid" 2>/dev/null || true; done
+    for pid in $(pgrep -x slurmstepd || true); do
+        case "$STEPD_BEFORE" in *" $pid "*) ;; *) kill -9 "$pid" 2>/dev/null || true ;; esac
+    done
+    pkill -9 -f "$WORK" 2>/dev/null || true
+    sleep 1
     rm -rf "$WORK"
 }
 trap cleanup EXIT
