@@ -29,9 +29,8 @@ if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! comm
 fi
 
 WORK=$(mktemp -d /tmp/armnet_slurm.XXXXXX)
-chmod 755 "$WORK"  # munged wants its socket's folders open to all
 PIDS=()
-STEPD_BEFORE=" $(pgrep -x slurmstepd | tr '\n' ' ') "  # a Slurm of the machine's own is left alone
+STEPD_BEFORE=" "
 cleanup() {
     # Jobs first (slurmstepd outlives slurmd), then the daemons, then whatever a job left running.
     if [ -n "${SLURM_CONF:-}" ]; then
@@ -52,6 +51,8 @@ cleanup() {
     rm -rf "$WORK"
 }
 trap cleanup EXIT
+chmod 755 "$WORK"  # munged wants its socket's folders open to all
+STEPD_BEFORE=" $(pgrep -x slurmstepd | tr '\n' ' ' || true) "  # a Slurm of the machine's own is left alone
 
 HOST=$(hostname -s)
 CPUS=$(nproc)
