@@ -1,4 +1,4 @@
-"""Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.summary DIR``.
+"""Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.summary dir=PATH``.
 
 Every job directory under DIR (one with Hydra's ``.hydra/``) is a row; a job without an
 ``eval.json`` is marked ``failed: <reason>`` (it wrote ``FAILED``) or ``incomplete`` (killed
@@ -15,7 +15,10 @@ from pathlib import Path
 
 import yaml
 
+from .cli import exit_on_user_error
+from .errors import ConfigError, MissingFileError
 from .files import write_text
+from .overrides import split_args
 
 COLUMNS = ["job", "status", "model", "seq", "env", "seed", "frames", "n_starts", "success_rate", "mean_error_cm",
            "lattice_limit_cm", "median_error_cm", "mean_steps", "synops_per_decision", "ann_macs_per_decision",
@@ -62,19 +65,23 @@ def to_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+USAGE = """usage: python -m armnet_rl.summary dir=PATH
+
+PATH: a multirun directory (outputs/multirun/<date>/<time>) or a run's. Every job directory below it
+(one with Hydra's .hydra/) is a row: ok, failed: <reason> (it wrote FAILED) or incomplete. Writes
+summary.csv and summary.md into PATH and prints the Markdown table."""
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m armnet_rl.summary DIR (a multirun or run directory)", file=sys.stderr)
-        return 2
-    root = Path(argv[0])
-    if not root.is_dir():
-        print(f"error: {str(root)!r} is not a directory", file=sys.stderr)
-        return 2
-    rows = collect(root)
-    if not rows:
-        print(f"error: {str(root)!r} holds no runs (no .hydra/config.yaml or eval.json below it)", file=sys.stderr)
-        return 2
+    if any(a in ("-h", "--help") for a in argv):
+        print(USAGE)
+        return 0
+    with exit_on_user_error():
+        root = _root(argv)
+        rows = collect(root)
+        if not rows:
+            raise ConfigError(f"dir={str(root)!r} holds no runs (no .hydra/config.yaml or eval.json below it)")
     out = io.StringIO()
     w = csv.DictWriter(out, COLUMNS, extrasaction="ignore")
     w.writeheader()
@@ -87,6 +94,19 @@ def main(argv: list[str] | None = None) -> int:
     if failed:
         print(f"{failed} of {len(rows)} jobs have no result", file=sys.stderr)
     return 0
+
+
+def _root(argv: list[str]) -> Path:
+    """The directory named by ``dir=PATH``, the tool's one argument (key=value, as the other tools)."""
+    args, extra = split_args(argv, {"dir": None})
+    if extra:
+        raise ConfigError(f"argument {extra[0]!r} is not valid: the summary takes only dir=PATH")
+    if args["dir"] is None:
+        raise ConfigError("dir=PATH is missing: expected a multirun or run directory (--help)")
+    root = Path(args["dir"])
+    if not root.is_dir():
+        raise MissingFileError(f"dir={str(root)!r} is not a directory")
+    return root
 
 
 if __name__ == "__main__":
