@@ -33,8 +33,8 @@ def _collect(cfg, tmp_path, batches: int):
 
 
 @pytest.mark.parametrize("mode", [("seq=fixed",), ("seq=variable",), ("model=ann", "seq=variable"),
-                                  ("seq=robot", "seq.learner=stored")],
-                         ids=["fixed", "window", "single", "stored"])
+                                  ("seq=robot", "seq.learner=stored"), ("seq=fixed", "buffer.storage=memmap")],
+                         ids=["fixed", "window", "single", "stored", "fixed-memmap"])
 def test_stacks_come_back_bit_for_bit(tmp_path, mode):
     cfg = make_cfg("model=sigma_delta", *mode, *TINY)
     expected, ended = {}, 0  # buffer row -> the observation and next observation the collector gave
@@ -53,6 +53,8 @@ def test_stacks_come_back_bit_for_bit(tmp_path, mode):
     assert torch.equal(got[key], torch.stack([expected[r][0] for r in rows]))
     assert torch.equal(got["next", key], torch.stack([expected[r][1] for r in rows]))
     assert key not in p.agent.buffer.storage[0].keys()  # the rows hold frame numbers, not frames
+    if "buffer.storage=memmap" in mode:  # both storages are files under the run directory
+        assert any((tmp_path / "frame_storage").rglob("*.memmap")) and any((tmp_path / "buffer_storage").rglob("*.memmap"))
 
 
 def test_fixed_mode_keeps_one_frame_per_transition(tmp_path):

@@ -72,8 +72,10 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     assert_matches_golden(f"small_{model}_{seq}", ev)
 
 
-def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo):
-    overrides = ["model=sigma_delta", "seq=variable", "train.frames=480", *SMALL, *photo]
+# The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files.
+@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap")], ids=["variable", "fixed-memmap"])
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mode):
+    overrides = ["model=sigma_delta", *mode, "train.frames=480", *SMALL, *photo]
     full = run_cfg(make_cfg(*overrides), tmp_path / "full")
     assert run_cfg(make_cfg(*overrides), tmp_path / "cut", interrupt_at=240) == {}
     assert torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=False)["frames"] == 240

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -287,6 +288,14 @@ def buffer_capacity(cfg) -> int:
     return min(cfg.buffer.capacity, cfg.train.frames + cfg.collector.frames_per_batch)
 
 
+def _scratch(folder: Path) -> Path:
+    """An empty folder for a memory-mapped storage. What an earlier process of the run left there
+    is a working copy (a resume rebuilds the storage from the checkpoint's row segments), and
+    TensorDict refuses to map over existing files."""
+    shutil.rmtree(folder, ignore_errors=True)
+    return folder
+
+
 def make_frame_store(cfg, run_dir: Path | None = None) -> FrameStore:
     """The frame ring behind the replay buffer (:mod:`armnet_rl.replay`): the fixed mode's stack
     (``seq.frames``), the learner's window (``"frames"``), or the single frame of the other modes."""
@@ -296,7 +305,7 @@ def make_frame_store(cfg, run_dir: Path | None = None) -> FrameStore:
         key, n, stacked = "observation", cfg.seq.frames, True
     else:
         key, n, stacked = "observation", 1, False
-    scratch = Path(run_dir or ".") / "frame_storage" if cfg.buffer.storage == "memmap" else None
+    scratch = _scratch(Path(run_dir or ".") / "frame_storage") if cfg.buffer.storage == "memmap" else None
     return FrameStore(key, n, stacked, buffer_capacity(cfg), cfg.collector.frames_per_batch,
                       reserve=cfg.buffer.frame_reserve, scratch_dir=scratch)
 
@@ -307,8 +316,7 @@ def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None) -> 
     b = cfg.buffer
     capacity = buffer_capacity(cfg)
     if b.storage == "memmap":
-        scratch = Path(run_dir or ".") / "buffer_storage"
-        storage = LazyMemmapStorage(capacity, scratch_dir=scratch)
+        storage = LazyMemmapStorage(capacity, scratch_dir=_scratch(Path(run_dir or ".") / "buffer_storage"))
     else:
         storage = LazyTensorStorage(capacity)
     return TensorDictPrioritizedReplayBuffer(
