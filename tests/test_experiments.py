@@ -1,7 +1,9 @@
 """The experiments runner: trains what is missing, then writes the table from the runs."""
 from __future__ import annotations
 
+import io
 import json
+from types import SimpleNamespace
 
 from test_training import SMALL
 
@@ -45,3 +47,15 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
 def test_unknown_row_is_a_one_line_error(capsys):
     assert X.main(["paper", "--only", "nope", "--dry-run"]) == 2
     assert "unknown row 'nope'" in capsys.readouterr().err
+
+
+def test_a_finished_run_keeps_its_weights_not_its_replay_buffer(tmp_path):
+    ck = tmp_path / "checkpoints"
+    for sub in ("buffer-160", "buffer-rows/rows-0-160", "frame-rows/rows-0-200"):
+        (ck / sub).mkdir(parents=True)
+    for f in ("last.pt", "best.pt"):
+        (ck / f).write_bytes(b"weights")
+    (tmp_path / "eval.json").write_text("{}")
+    row = X.Row("r", "paper_far", "a row")
+    assert X._finished(SimpleNamespace(returncode=0), io.StringIO(), row, 0, tmp_path, 0.0) == 0
+    assert sorted(p.name for p in ck.iterdir()) == ["best.pt", "last.pt"]

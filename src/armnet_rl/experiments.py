@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .checkpoints import FRAME_ROWS_DIR
 from .files import save_figure, write_text
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -194,9 +195,9 @@ def _finished(proc, log, row: Row, seed: int, d: Path, t0: float) -> int:
     rc = proc.returncode
     print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
     if rc == 0 and (d / "eval.json").is_file():
-        # A finished run needs no replay buffer to resume: at 1.9 GB per run, a suite's
-        # dumps would fill the disk. The weights (last.pt, best.pt) stay.
-        for dump in (d / "checkpoints").glob("buffer-*"):
+        # A finished run needs no replay buffer to resume (its dump, its rows and its frames): a
+        # suite's dumps would fill the disk. The weights (last.pt, best.pt) stay.
+        for dump in [*(d / "checkpoints").glob("buffer-*"), d / "checkpoints" / FRAME_ROWS_DIR]:
             shutil.rmtree(dump, ignore_errors=True)
     return int(rc != 0)
 
