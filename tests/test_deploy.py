@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from armnet_rl.augment import CameraFaults
+from armnet_rl.errors import ConfigError
 from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
                               run_protocol)
 from test_training import ROOT, SMALL, make_cfg
@@ -132,13 +133,13 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
 def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():
     from armnet_rl.bench.deploy_bench import main
 
-    out = main(["--starts", "2", "--steps", "3"])
+    out = main(["starts=2", "steps=3"])
     ann, sd = out["pretrained/far_ann"], out["pretrained/far_variable_sparse"]
     assert set(ann) >= {"dense", "ann_dense_floor_ms"} and set(sd) >= {"events", "dense"}
     assert 2 <= sd["frames"] <= 6 and 0 < sd["events"]["synops_per_frame_mean"] < 1_612_120
     assert out["events_over_ann_dense_median"] > 0
-    with pytest.raises(SystemExit):
-        main(["--starts", "0"])
+    with pytest.raises(ConfigError, match="starts=0 is not valid: expected a number >= 1"):
+        main(["starts=0"])
 
 
 def test_controller_engine_is_checked():

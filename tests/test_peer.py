@@ -13,8 +13,8 @@ pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' ext
 
 
 def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "--frames", "1200", "--eval-every", "600",
-                        "--eval-starts", "16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "frames=1200", "eval_every=600",
+                        "eval_starts=16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     sb3, ours = out["sb3"], out["armnet_rl"]
@@ -34,6 +34,7 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
 
 
 def test_peer_bench_refuses_bad_options():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "--frames", "0"], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "frames=0"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and r.stderr.strip() == "error: --frames 0 is not valid: expected an integer >= 1"
+    assert r.returncode == 2
+    assert r.stderr.strip() == "error: python -m armnet_rl.bench peer: frames=0 is not valid: expected a number >= 1"

@@ -75,7 +75,7 @@ def test_too_many_episode_starts_stop_the_run(tmp_path):
 
 
 def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "--capacity", "2000", "--samples", "5"],
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "capacity=2000", "samples=5"],
                        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
@@ -84,6 +84,6 @@ def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
     assert out["stacks_bytes_per_transition"] > 10 * frame  # five frames and the next five
     assert frame < out["bytes_per_transition"] < out["stacks_bytes_per_transition"] / 3
     assert out["rss_full_mb"] > 0 and out["sample_ms"] > 0
-    bad = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "--capacity", "0"],
+    bad = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "capacity=0"],
                          capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "--capacity must be >= 1, got 0" in bad.stderr
+    assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr

@@ -1,7 +1,7 @@
 """``python -m armnet_rl.bench checkpoint``: what a run's checkpoints write to the disk.
 
 Trains one run (``training.run``, the built-in far scene, no periodic evaluation) for ``--frames``
-frames with a checkpoint every ``--every`` frames, and reports:
+frames with a checkpoint every ``every`` frames, and reports:
 
   written_bytes        bytes the process wrote to the disk during the run (Linux ``/proc/self/io``
                        ``write_bytes``: checkpoints, the replay rows, metrics.csv, eval.json, ...)
@@ -11,7 +11,6 @@ frames with a checkpoint every ``--every`` frames, and reports:
 """
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 import torch
 
 from ..errors import ConfigError
+from .options import Option, parse
 
 
 def _written() -> int:
@@ -58,14 +58,15 @@ def bench(model: str, seq: str, frames: int, every: int, threads: int) -> dict:
             "written_over_buffer": round(written / final, 3), "wall_s": round(wall, 1)}
 
 
+OPTIONS = {
+    "model": Option("ann", choices=("ann", "sigma_delta")),
+    "seq": Option("variable", choices=("fixed", "variable")),
+    "frames": Option(40_000, "frames of the run", minimum=1),
+    "every": Option(10_000, "frames between checkpoints (the default's)", minimum=1),
+    "threads": Option(1, "torch threads", minimum=1),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench checkpoint")
-    parser.add_argument("--model", default="ann", choices=("ann", "sigma_delta"))
-    parser.add_argument("--seq", default="variable", choices=("fixed", "variable"))
-    parser.add_argument("--frames", type=int, default=40_000)
-    parser.add_argument("--every", type=int, default=10_000, help="frames between checkpoints (the default's)")
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    if args.frames < 1 or args.every < 1:
-        parser.error(f"--frames and --every must be >= 1, got {args.frames} and {args.every}")
+    args = parse("python -m armnet_rl.bench checkpoint", argv, OPTIONS)
     return bench(args.model, args.seq, args.frames, args.every, args.threads)

@@ -16,7 +16,6 @@ Defaults: the shipped ``pretrained/far_ann`` and ``pretrained/far_variable_spars
 """
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
@@ -29,6 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from ..agent import make_scene
 from ..deploy import ArmController, SimulatedArm, SimulatedCamera
+from .options import Option, parse
 
 ROOT = Path(__file__).resolve().parents[3]
 DEFAULT_RUNS = (ROOT / "pretrained" / "far_ann", ROOT / "pretrained" / "far_variable_sparse")
@@ -71,15 +71,17 @@ def _dense_floor_ms(net, obs: np.ndarray, repeats: int = 300) -> float:
     return float(np.median(times)) * 1e3
 
 
+OPTIONS = {
+    "runs": Option([str(r) for r in DEFAULT_RUNS], "trained run directories, comma-separated", kind=list),
+    "starts": Option(40, "random starts per run", minimum=1),
+    "steps": Option(20, "decisions per approach at most", minimum=1),
+    "threads": Option(1, "torch and BLAS threads", minimum=1),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench deploy")
-    parser.add_argument("--runs", type=Path, nargs="+", default=list(DEFAULT_RUNS), help="trained run directories")
-    parser.add_argument("--starts", type=int, default=40, help="random starts per run")
-    parser.add_argument("--steps", type=int, default=20, help="decisions per approach at most")
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    if args.starts < 1 or args.steps < 1 or args.threads < 1:
-        parser.error(f"--starts, --steps and --threads must be >= 1, got {args.starts}, {args.steps} and {args.threads}")
+    args = parse("python -m armnet_rl.bench deploy", argv, OPTIONS)
+    args.runs = [Path(r) for r in args.runs]
     torch.set_num_threads(args.threads)
     with threadpool_limits(limits=args.threads):
         return _measure(args)

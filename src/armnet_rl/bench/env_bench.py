@@ -12,10 +12,11 @@ Figures (one JSON object):
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
+
+from .options import Option, parse
 
 
 def _time_per_call(fn, min_s: float = 0.5, max_calls: int = 100_000) -> float:
@@ -27,13 +28,14 @@ def _time_per_call(fn, min_s: float = 0.5, max_calls: int = 100_000) -> float:
     return (time.perf_counter() - t0) / n
 
 
+OPTIONS = {
+    "num_envs": Option(256, "envs stepped together", minimum=1),
+    "steps": Option(200, "steps timed", minimum=1),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench env")
-    parser.add_argument("--num-envs", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=200)
-    args = parser.parse_args(argv)
-    if args.num_envs < 1 or args.steps < 1:
-        parser.error(f"--num-envs and --steps must be >= 1, got {args.num_envs} and {args.steps}")
+    args = parse("python -m armnet_rl.bench env", argv, OPTIONS)
 
 
     from ..camera import Camera

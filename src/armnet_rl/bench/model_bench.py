@@ -13,13 +13,12 @@ Figures (one JSON object):
                     into first frame and later frames; ``synops`` is Lava-DL's formula,
                     ``synops_exact`` each event times its true fan-out (= MACs when all inputs fire)
 
-The weights are random (variance-preserving init, seed 0) unless ``--weights`` loads an ArmNet
+The weights are random (variance-preserving init, seed 0) unless ``weights=`` loads an ArmNet
 ``state_dict``: the input layer's events depend only on the frames and the threshold, the deeper
 layers' on the weights too, so a trained network's figures will differ.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import time
@@ -30,6 +29,7 @@ from tensordict import TensorDict
 
 from ..errors import ConfigError, MissingFileError
 from ..qnet import make_qnet
+from .options import Option, parse
 
 
 def _median_ms(fn, repeats: int, warmup: int = 10) -> float:
@@ -120,29 +120,31 @@ def _rows(summary: dict, **extra) -> dict:
     return row
 
 
-def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench model")
-    parser.add_argument("--threshold", type=float, default=0.5, help="threshold of the latency/training figures")
-    parser.add_argument("--thresholds", default="0,0.1,0.5", help="comma-separated thresholds for the activity figures")
-    parser.add_argument("--repeats", type=int, default=100, help="timed calls per latency figure")
-    parser.add_argument("--train-repeats", type=int, default=10, help="timed forward+backward passes per figure")
-    parser.add_argument("--scene", choices=("panel", "synthetic"), default="panel")
-    parser.add_argument("--step-cm", type=float, default=1.0, help="view movement per step (a 40 cm view: 1 px per cm)")
-    parser.add_argument("--episodes", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=20)
-    parser.add_argument("--max-len", type=int, default=5, help="variable mode: reset after this many frames (0: never)")
-    parser.add_argument("--in-channels", type=int, choices=(1, 3), default=3)
+OPTIONS = {
+    "threshold": Option(0.5, "threshold of the latency/training figures", minimum=0),
+    "thresholds": Option(["0", "0.1", "0.5"], "comma-separated thresholds for the activity figures", kind=list),
+    "repeats": Option(100, "timed calls per latency figure", minimum=1),
+    "train_repeats": Option(10, "timed forward+backward passes per figure", minimum=1),
+    "scene": Option("panel", choices=("panel", "synthetic")),
+    "step_cm": Option(1.0, "view movement per step (a 40 cm view: 1 px per cm)"),
+    "episodes": Option(8, minimum=1),
+    "steps": Option(20, minimum=5),
+    "max_len": Option(5, "variable mode: reset after this many frames (0: never)", minimum=0),
+    "in_channels": Option(3, choices=(1, 3)),
     # One thread by default: batch-1 acting gains nothing from more, and on a shared 2-core
     # machine torch's spinning worker threads turn any other load into 10-100x slower timings.
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (0: torch's default)")
-    parser.add_argument("--weights", default=None, help="an ArmNet state_dict (torch.save) to load instead of random weights")
-    args = parser.parse_args(argv)
-    if args.repeats < 1 or args.train_repeats < 1 or args.episodes < 1 or args.steps < 5:
-        parser.error("--repeats, --train-repeats, --episodes must be >= 1 and --steps >= 5")
+    "threads": Option(1, "torch intra-op threads (0: torch's default)", minimum=0),
+    "weights": Option(None, "an ArmNet state_dict (torch.save) to load instead of random weights", kind=str),
+}
+
+
+def main(argv: list[str]) -> dict:
+    args = parse("python -m armnet_rl.bench model", argv, OPTIONS)
     try:
-        thresholds = [float(t) for t in args.thresholds.split(",") if t.strip()]
+        thresholds = [float(t) for t in args.thresholds]
     except ValueError:
-        parser.error(f"--thresholds {args.thresholds!r} is not valid: expected comma-separated numbers, e.g. 0.1,0.5")
+        raise ConfigError(f"thresholds={','.join(args.thresholds)!r} is not valid: expected comma-separated numbers, "
+                          "e.g. 0.1,0.5") from None
     max_len = args.max_len or None
     C = args.in_channels
 
@@ -152,14 +154,14 @@ def main(argv: list[str]) -> dict:
     reference = make_qnet("ann", "variable", in_channels=C)
     if args.weights:
         if not os.path.isfile(args.weights):
-            raise MissingFileError(f"--weights {args.weights!r}: no such file")
+            raise MissingFileError(f"weights={args.weights!r}: no such file")
         payload = torch.load(args.weights, map_location="cpu", weights_only=False)
         # A run's checkpoint (checkpoints/last.pt) holds the state_dict under "model".
         state = payload.get("model", payload) if isinstance(payload, dict) else payload
         try:
             reference.net.load_state_dict(state)
         except (RuntimeError, TypeError, AttributeError) as exc:
-            raise ConfigError(f"--weights {args.weights!r} is not an ArmNet state_dict for {C} input "
+            raise ConfigError(f"weights={args.weights!r} is not an ArmNet state_dict for {C} input "
                              f"channel(s): {str(exc).splitlines()[0]}") from None
     weights = reference.net.state_dict()
 

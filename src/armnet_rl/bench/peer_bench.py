@@ -6,7 +6,7 @@ same frames, with the same DQN settings (batch 32, one update per 10 frames, lr 
 0, gamma 0.95, Huber loss, gradient norm 10, a hard target copy every 500 frames, epsilon 1 to
 0.05 over 20k frames, 1000 random frames first, a 100k buffer). They run at the same time, in
 two processes with one torch thread each, so that the ratio compares them on the same machine
-under the same load. Every ``--eval-every`` frames each is evaluated greedily on the same
+under the same load. Every ``eval_every`` frames each is evaluated greedily on the same
 ``--eval-starts`` random starts (this project's validation starts for its seed) with its
 training clock stopped.
 
@@ -23,7 +23,6 @@ SB3 is an optional extra: ``pip install -e '.[peer]'``. Printed (one JSON object
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import math
@@ -41,6 +40,7 @@ from torch import nn
 
 from ..errors import ConfigError
 from ..files import write_json
+from .options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
 
@@ -188,18 +188,18 @@ def _side(name: str, args) -> dict:
     return out
 
 
+OPTIONS = {
+    "frames": Option(40_000, "frames each side trains", minimum=1),
+    "eval_every": Option(5_000, "frames between validations (clock stopped)", minimum=1),
+    "eval_starts": Option(256, "starts per validation", minimum=1),
+    "seed": Option(0),
+    "side": Option(None, "run one side in this process (used by the bench)", kind=str, choices=SIDES),
+    "out": Option(None, "with side=: also write the side's JSON to this file", kind=str),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench peer")
-    parser.add_argument("--frames", type=int, default=40_000)
-    parser.add_argument("--eval-every", type=int, default=5_000, help="frames between validations (clock stopped)")
-    parser.add_argument("--eval-starts", type=int, default=256)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--side", choices=SIDES, default=None, help="run one side in this process (used by the bench)")
-    parser.add_argument("--out", default=None, help="with --side: also write the side's JSON to this file")
-    args = parser.parse_args(argv)
-    for name in ("frames", "eval_every", "eval_starts"):
-        if getattr(args, name) < 1:
-            raise ConfigError(f"--{name.replace('_', '-')} {getattr(args, name)} is not valid: expected an integer >= 1")
+    args = parse("python -m armnet_rl.bench peer", argv, OPTIONS)
     if args.side:
         result = _side(args.side, args)
         if args.out:
@@ -207,16 +207,16 @@ def main(argv: list[str]) -> dict:
         return result
     # Both sides at once, each in a process of its own with one thread: the same machine, the same load.
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "armnet_rl.bench", "peer", "--frames", str(args.frames), "--eval-every",
-           str(args.eval_every), "--eval-starts", str(args.eval_starts), "--seed", str(args.seed)]
+    cmd = [sys.executable, "-m", "armnet_rl.bench", "peer", f"frames={args.frames}", f"eval_every={args.eval_every}",
+           f"eval_starts={args.eval_starts}", f"seed={args.seed}"]
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        procs = {s: subprocess.Popen(cmd + ["--side", s, "--out", f"{d}/{s}.json"], env=env, stdout=subprocess.DEVNULL,
+        procs = {s: subprocess.Popen(cmd + [f"side={s}", f"out={d}/{s}.json"], env=env, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, text=True) for s in SIDES}
         for s, p in procs.items():
             _, stderr = p.communicate()
             if p.returncode != 0:
-                raise RuntimeError(f"bench peer --side {s} failed (exit {p.returncode}):\n{stderr[-3000:]}")
+                raise RuntimeError(f"bench peer side={s} failed (exit {p.returncode}):\n{stderr[-3000:]}")
             out[s] = json.loads(Path(f"{d}/{s}.json").read_text())
     out["ratio_train_s"] = round(out["armnet_rl"]["train_s"] / out["sb3"]["train_s"], 3)
     out["network_floor_s"] = network_floor_s(args.frames)

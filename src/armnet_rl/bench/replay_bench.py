@@ -1,11 +1,11 @@
 """``python -m armnet_rl.bench replay``: the memory of a full replay buffer, and the cost of sampling it.
 
 Fills the replay buffer of a fixed-mode run (5-frame stacks, the built-in far scene) with
-``--capacity`` transitions collected by uniform random actions (the network is not run: the
+``capacity`` transitions collected by uniform random actions (the network is not run: the
 buffer is what is measured), then samples it. Reports:
 
   rss_before_mb         the process's resident memory once the run's parts are built, buffer empty
-  rss_full_mb           the same once the buffer holds ``--capacity`` transitions (issue #14's target
+  rss_full_mb           the same once the buffer holds ``capacity`` transitions (issue #14's target
                         for 100k: under 1200)
   buffer_resident_mb    rss_full_mb - rss_before_mb
   bytes_per_transition  ``Agent.bytes_per_transition`` (allocated bytes per transition of capacity;
@@ -16,7 +16,6 @@ buffer is what is measured), then samples it. Reports:
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import tempfile
 import time
@@ -28,6 +27,7 @@ from torchrl.collectors import Collector
 
 from ..config import Config
 from ..training import build
+from .options import Option, parse
 
 
 def _rss_mb() -> float:
@@ -68,13 +68,13 @@ def bench(capacity: int, threads: int, samples: int) -> dict:
             "threads": threads}
 
 
+OPTIONS = {
+    "capacity": Option(100_000, "transitions the buffer holds", minimum=1),
+    "threads": Option(1, "torch threads", minimum=1),
+    "samples": Option(200, "buffer.sample() calls timed", minimum=1),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench replay")
-    parser.add_argument("--capacity", type=int, default=100_000, help="transitions the buffer holds")
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--samples", type=int, default=200, help="buffer.sample() calls timed")
-    args = parser.parse_args(argv)
-    for name in ("capacity", "threads", "samples"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    args = parse("python -m armnet_rl.bench replay", argv, OPTIONS)
     return bench(args.capacity, args.threads, args.samples)

@@ -10,10 +10,11 @@ random warm-up, and reports:
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import torch
+
+from .options import Option, parse
 
 
 def _timed(fn, acc: list):
@@ -68,22 +69,19 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
             "frames": done, "updates_per_frame": n_updates / cfg.collector.frames_per_batch}
 
 
+COMBOS = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
+OPTIONS = {
+    "frames": Option(1600, "frames timed per combination", minimum=1),
+    "threads": Option(torch.get_num_threads(), "torch threads", minimum=1),
+    "num_envs": Option(None, "default: the config's env.num_envs", kind=int, minimum=1),
+    "only": Option(None, "comma-separated, e.g. ann/fixed,sigma_delta/variable", kind=list,
+                   choices=tuple(f"{m}/{s}" for m, s in COMBOS)),
+}
+
+
 def main(argv: list[str]) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m armnet_rl.bench train")
-    parser.add_argument("--frames", type=int, default=1600, help="frames timed per combination")
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
-    parser.add_argument("--num-envs", type=int, default=None, help="default: the config's env.num_envs")
-    parser.add_argument("--only", nargs="*", default=None, help="e.g. ann/fixed sigma_delta/variable")
-    args = parser.parse_args(argv)
-    if args.frames < 1:
-        parser.error(f"--frames must be >= 1, got {args.frames}")
-    combos = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
-    if args.only:
-        names = {f"{m}/{s}" for m, s in combos}
-        bad = [c for c in args.only if c not in names]
-        if bad:
-            parser.error(f"--only {bad[0]!r} is not valid: expected some of {', '.join(sorted(names))}")
-        combos = [tuple(c.split("/")) for c in args.only]
+    args = parse("python -m armnet_rl.bench train", argv, OPTIONS)
+    combos = [tuple(c.split("/")) for c in args.only] if args.only else COMBOS
     out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads, args.num_envs) for m, s in combos}
     import os
 
