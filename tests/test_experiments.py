@@ -5,6 +5,7 @@ import io
 import json
 from types import SimpleNamespace
 
+import pytest
 from test_training import SMALL
 
 from armnet_rl import experiments as X
@@ -21,7 +22,7 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
     out, res = tmp_path / "runs", tmp_path / "results"
 
     def run_main():
-        return X.main(["tiny", "--out", str(out), "--results", str(res), "--readme", str(readme), "--jobs", "2"])
+        return X.main(["tiny", f"out={out}", f"results={res}", f"readme={readme}", "jobs=2"])
 
     assert run_main() == 0
     ev_path = out / "tiny" / "tiny_ann" / "s0" / "eval.json"
@@ -44,9 +45,19 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
     assert run_main() == 0 and ev_path.stat().st_mtime_ns == mtime
 
 
-def test_unknown_row_is_a_one_line_error(capsys):
-    assert X.main(["paper", "--only", "nope", "--dry-run"]) == 2
-    assert "unknown row 'nope'" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, message", [
+    (["paper", "only=nope", "dry_run=true"], "unknown row 'nope' of suite 'paper'"),
+    (["papers"], "the suite is 'papers': expected one of paper, sparsity first"),
+    ([], "the suite is missing"),
+    (["paper", "--jobs", "2"], "argument '--jobs' is not valid: expected key=value"),
+    (["paper", "seeds=0,x"], "seeds='0,x' is not valid: expected comma-separated integers"),
+    (["paper", "ship=far_fixed_sd"], "ship='far_fixed_sd' is not valid: expected ROW,DEST"),
+])
+def test_bad_arguments_are_one_line_errors(capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_:
+        X.main(argv)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and message in err and err.count("\n") == 1, err
 
 
 def test_a_finished_run_keeps_its_weights_not_its_replay_buffer(tmp_path):

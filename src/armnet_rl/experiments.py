@@ -9,14 +9,13 @@ machine, commit, seeds and wall time, copies the figures it cites into ``results
 and puts the table into README.md between the ``results`` markers. The replay-buffer dump of
 a finished run (about 1.9 GB) is deleted; its weights stay.
 
-    python -m armnet_rl.experiments paper --jobs 2        # run what is missing, 2 at a time; write the table
-    python -m armnet_rl.experiments paper --table-only    # only rewrite the table from the runs
-    python -m armnet_rl.experiments paper --only far_fixed_sd --seeds 0
-    python -m armnet_rl.experiments paper --dry-run       # print the train.py commands
+    python -m armnet_rl.experiments paper jobs=2          # run what is missing, 2 at a time; write the table
+    python -m armnet_rl.experiments paper table_only=true # only rewrite the table from the runs
+    python -m armnet_rl.experiments paper only=far_fixed_sd seeds=0
+    python -m armnet_rl.experiments paper dry_run=true    # print the train.py commands
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -28,7 +27,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .bench.options import Option, parse
 from .checkpoints import FRAME_ROWS_DIR
+from .cli import exit_on_user_error
+from .errors import ConfigError
 from .files import save_figure, write_text
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -532,7 +534,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
         "a fixed-mode decision runs 5 frames from the zero state, a variable-mode decision one frame with the "
         "state carried. The ANN's MACs are per frame, and a decision is one frame.",
         "- Train time: wall-clock minutes of training (periodic validations and checkpoints included, the final "
-        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each (`--jobs 2 --threads 1`) (a seed marked resumed was "
+        "grid evaluation not), with two runs sharing the 2 cores, one torch thread each (`jobs=2 threads=1`) (a seed marked resumed was "
         "cut off and resumed from its last checkpoint; its time is left out); 'to 99%': minutes until the periodic "
         "validation (256 random starts) first reached 99%, per seed.",
         "- The ANN's variable-mode row reports the fixed-mode ANN runs: an ANN decision sees only the newest "
@@ -584,55 +586,62 @@ def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str], ex
 
 
 # ---------------------------------------------------------------------- command line
+OPTIONS = {
+    "only": Option(None, "rows to run, comma-separated (default: all)", kind=list),
+    "seeds": Option(None, "comma-separated, e.g. 0,1,2 (default: each row's)", kind=list),
+    "out": Option(ROOT / "outputs" / "experiments", "where the runs go", kind=Path),
+    "results": Option(ROOT / "results", "where the table and figures go", kind=Path),
+    "jobs": Option(1, "runs trained at the same time (the results: 2 on 2 cores)", minimum=1),
+    "threads": Option(1, "torch threads per run (0: torch's default)", minimum=0),
+    "table_only": Option(False, "do not train; rewrite the table from the runs"),
+    "dry_run": Option(False, "print the train.py commands and stop"),
+    "readme": Option(ROOT / "README.md", "the README whose results block to rewrite", kind=Path),
+    "no_readme": Option(False, "leave the README as it is"),
+    "ship": Option(None, "ROW,DEST: copy ROW's seed-0 policy (config, best.pt, eval.json; no buffer) to DEST, "
+                         "e.g. pretrained/NAME", kind=list),
+}
+USAGE = f"python -m armnet_rl.experiments {{{','.join(sorted(SUITES))}}}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m armnet_rl.experiments", description=__doc__.splitlines()[0])
-    p.add_argument("suite", choices=sorted(SUITES))
-    p.add_argument("--only", nargs="+", metavar="ROW", help="rows to run (default: all)")
-    p.add_argument("--seeds", type=lambda s: tuple(int(x) for x in s.split(",")), help="e.g. 0,1,2 (default: each row's)")
-    p.add_argument("--out", type=Path, default=ROOT / "outputs" / "experiments", help="where the runs go")
-    p.add_argument("--results", type=Path, default=ROOT / "results", help="where the table and figures go")
-    p.add_argument("--jobs", type=int, default=1, help="runs trained at the same time (the results: 2 on 2 cores)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per run (0: torch's default)")
-    p.add_argument("--table-only", action="store_true", help="do not train; rewrite the table from the runs")
-    p.add_argument("--dry-run", action="store_true", help="print the train.py commands and stop")
-    p.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README whose results block to rewrite")
-    p.add_argument("--no-readme", action="store_true", help="leave the README as it is")
-    p.add_argument("--ship", nargs=2, metavar=("ROW", "DEST"),
-                   help="copy ROW's seed-0 policy (config, best.pt, eval.json; no buffer) to DEST, e.g. pretrained/NAME")
-    args = p.parse_args(argv)
-    rows = SUITES[args.suite]
+    argv = list(sys.argv[1:] if argv is None else argv)
+    with exit_on_user_error():
+        if argv and argv[0] in ("-h", "--help"):
+            print(__doc__.splitlines()[0] + "\n")
+            parse(USAGE, ["--help"], OPTIONS)
+        if not argv or argv[0] not in SUITES:
+            got = repr(argv[0]) if argv else "missing"
+            raise ConfigError(f"the suite is {got}: expected one of {', '.join(sorted(SUITES))} first (--help)")
+        suite, args = argv[0], parse(f"python -m armnet_rl.experiments {argv[0]}", argv[1:], OPTIONS)
+        try:
+            args.seeds = tuple(int(x) for x in args.seeds) if args.seeds else None
+        except ValueError:
+            raise ConfigError(f"seeds={','.join(args.seeds)!r} is not valid: expected comma-separated integers") from None
+        rows = SUITES[suite]
+        names = {r.name for r in rows}
+        unknown = [n for n in (args.only or []) + (args.ship or [])[:1] if n not in names]
+        if unknown:
+            raise ConfigError(f"unknown row {unknown[0]!r} of suite {suite!r}: expected some of {', '.join(sorted(names))}")
+        if args.ship and len(args.ship) != 2:
+            raise ConfigError(f"ship={','.join(args.ship)!r} is not valid: expected ROW,DEST")
     if args.ship:
         from .reevaluate import ship_policy
 
         name, dest = args.ship
-        row = next((r for r in rows if r.name == name), None)
-        if row is None:
-            print(f"error: unknown row {name!r} of suite {args.suite!r}: expected one of {', '.join(r.name for r in rows)}",
-                  file=sys.stderr)
-            return 2
-        print(f"shipped {ship_policy(run_dir(args.out, args.suite, row, (args.seeds or row.seeds)[0]), Path(dest))}")
+        row = next(r for r in rows if r.name == name)
+        print(f"shipped {ship_policy(run_dir(args.out, suite, row, (args.seeds or row.seeds)[0]), Path(dest))}")
         return 0
     if args.only:
-        names = {r.name for r in rows}
-        unknown = [n for n in args.only if n not in names]
-        if unknown:
-            print(f"error: unknown row {unknown[0]!r} of suite {args.suite!r}: expected some of {', '.join(sorted(names))}",
-                  file=sys.stderr)
-            return 2
         rows = [r for r in rows if r.name in args.only]
     t0 = time.time()
-    if args.jobs < 1 or args.threads < 0:
-        print(f"error: --jobs {args.jobs} / --threads {args.threads} is not valid: expected --jobs >= 1 and "
-              "--threads >= 0", file=sys.stderr)
-        return 2
-    failed = 0 if args.table_only else run_missing(args.suite, rows, args.seeds, args.out, args.dry_run,
+    failed = 0 if args.table_only else run_missing(suite, rows, args.seeds, args.out, args.dry_run,
                                                    args.jobs, args.threads or None)
     if not args.table_only:
-        failed += run_robot(args.out, args.suite, args.dry_run)
-        failed += run_netx_check(args.out, args.suite, args.dry_run)
+        failed += run_robot(args.out, suite, args.dry_run)
+        failed += run_netx_check(args.out, suite, args.dry_run)
     if args.dry_run:
         return 0
-    path = write_results(args.suite, SUITES[args.suite], args.out, args.results, None, time.time() - t0,
+    path = write_results(suite, SUITES[suite], args.out, args.results, None, time.time() - t0,
                          None if args.no_readme else args.readme)
     print(f"wrote {path}")
     if failed:
