@@ -22,7 +22,7 @@ from .task import grid_starts
 from .files import save_figure
 from .scene import PanelScene
 
-__all__ = ["evaluate", "eval_summary", "fewest_steps", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
+__all__ = ["evaluate", "eval_summary", "fewest_steps", "greedy_episodes", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
 
 
 def select_starts(all_starts: np.ndarray, n: int | None) -> np.ndarray:
@@ -121,38 +121,27 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     # The ANN spends all its MACs on every frame: there is nothing to count.
     count_activity = count_activity and qnet.net.kind == "sigma_delta"
     counter_ctx = qnet.count_activity() if count_activity else contextlib.nullcontext()
+    def on_reset(lo, td):
+        views[lo : lo + len(td)] = td["view_cm"].cpu().numpy()
+        if trace:
+            path_px[lo : lo + len(td), 0] = td["position_px"].cpu().numpy()
+
+    def on_step(lo, t, out, finished):
+        nxt = out["next"].cpu()
+        going = ~finished.numpy()
+        if trace:
+            path_px[lo + np.flatnonzero(going), t + 1] = nxt["position_px"].numpy()[going]
+            q_trace[lo + np.flatnonzero(going), t] = out["action_value"].cpu().numpy()[going]
+        new = (nxt["done"].reshape(-1) & ~finished).numpy()
+        if new.any():
+            idx = lo + np.flatnonzero(new)
+            final_px[idx] = nxt["position_px"].numpy()[new]
+            error_cm[idx] = nxt["distance_cm"].numpy()[new]
+            success[idx] = nxt["success"].numpy()[new]
+            steps[idx] = nxt["step_count"].reshape(-1).numpy()[new]
+
     with counter_ctx as counter:
-        for lo in range(0, n, batch):
-            chunk = starts[lo : lo + batch]
-            env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo,
-                                 view_cm=view_cm)
-            if hasattr(qnet, "make_tensordict_primer"):
-                env.append_transform(qnet.make_tensordict_primer())
-            td = env.reset()
-            views[lo : lo + len(chunk)] = td["view_cm"].cpu().numpy()
-            finished = torch.zeros(len(chunk), dtype=torch.bool)
-            if trace:
-                path_px[lo : lo + len(chunk), 0] = td["position_px"].cpu().numpy()
-            for t in range(scenario.longest_episode):
-                td = act_on_unfinished(actor, td, finished)
-                out, td = env.step_and_maybe_reset(td)
-                nxt = out["next"].cpu()
-                if trace:
-                    going = lo + np.flatnonzero(~finished.numpy())
-                    path_px[going, t + 1] = nxt["position_px"].numpy()[~finished.numpy()]
-                    q_trace[going, t] = out["action_value"].cpu().numpy()[~finished.numpy()]
-                done = nxt["done"].reshape(-1)
-                new = (done & ~finished).numpy()
-                if new.any():
-                    idx = lo + np.flatnonzero(new)
-                    final_px[idx] = nxt["position_px"].numpy()[new]
-                    error_cm[idx] = nxt["distance_cm"].numpy()[new]
-                    success[idx] = nxt["success"].numpy()[new]
-                    steps[idx] = nxt["step_count"].reshape(-1).numpy()[new]
-                finished |= done
-                if finished.all():
-                    break
-            env.close()
+        greedy_episodes(cfg, actor, qnet, scene, starts, batch, on_step, on_reset, view_cm=view_cm)
         activity = counter.summary() if counter is not None else None
     actor.train(was_training)
 
@@ -202,29 +191,22 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
     past the window alone (``beyond_window_*``, with their count ``beyond_window_steps``).
     """
     learner = make_learner_qnet(cfg, qnet)
-    scenario = run_scenario(cfg)
     window = learner_window(cfg) if needs_window(cfg) else None  # None: the stored state, no window
     was_training = actor.training
     actor.eval()
-    env = make_train_env(cfg, scene, num_envs=len(starts), start=np.asarray(starts, dtype=np.float64), seed=0)
-    env.append_transform(qnet.make_tensordict_primer())
-    td = env.reset()
-    finished = torch.zeros(len(starts), dtype=torch.bool)
     dq, same, beyond = [], [], []
-    for _ in range(scenario.longest_episode):
-        td = act_on_unfinished(actor, td, finished)
-        active = ~finished
-        live = td[active]
+
+    def on_step(lo, t, out, finished):
+        live = out[~finished]
         q_learn = learner(live.select(*learner.in_keys).clone())["action_value"]
         q_act = live["action_value"]
         dq.append((q_learn - q_act).abs().max(-1).values)
         same.append(q_learn.argmax(-1) == q_act.argmax(-1))
         beyond.append(live["step_count"].reshape(-1) >= window if window else torch.zeros(len(live), dtype=torch.bool))
-        out, td = env.step_and_maybe_reset(td)
-        finished |= out["next", "done"].reshape(-1).cpu()
-        if finished.all():
-            break
-    env.close()
+
+    # All starts at once, with the training's camera (faults or none).
+    greedy_episodes(cfg, actor, qnet, scene, np.asarray(starts, dtype=np.float64), len(starts), on_step,
+                    augment=cfg.env.augment)
     actor.train(was_training)
     dq, same, beyond = torch.cat(dq), torch.cat(same), torch.cat(beyond)
 
@@ -249,6 +231,40 @@ def evaluate_views(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> d
         r = evaluate(cfg, actor, qnet, scene, starts, view_cm=v)
         out[f"{v:g}"] = {k: r[k] for k in keys}
     return out
+
+
+def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, batch: int, on_step, on_reset=None,
+                    view_cm: float | None = None, augment: str | None = None) -> None:
+    """One greedy episode of ``actor`` from each start ``[N, 2]`` px, ``batch`` episodes stepped
+    together in the run's TorchRL env: the one loop that :func:`evaluate` and the netx check
+    (:func:`armnet_rl.export.play_netx_episodes`) play. An episode ends at its env's first done.
+
+    ``on_reset(lo, td)``: after the reset of the chunk of starts ``lo ...`` (``td``: ``[B]``).
+    ``on_step(lo, t, out, finished)``: after step ``t``; ``out`` holds what the policy saw and
+    computed (``"observation"``, ``"action_value"``, the state it carried) and ``out["next"]``
+    what the env returned; ``finished`` ``[B]``: the episodes that had ended before this step
+    (their rows are auto-reset steps the policy did not act on). ``augment``: the camera faults,
+    default ``eval.augment``.
+    """
+    scenario = run_scenario(cfg, view_cm)
+    for lo in range(0, len(starts), batch):
+        chunk = starts[lo : lo + batch]
+        env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=augment or cfg.eval.augment, seed=lo,
+                             view_cm=view_cm)
+        if hasattr(qnet, "make_tensordict_primer"):
+            env.append_transform(qnet.make_tensordict_primer())
+        td = env.reset()
+        if on_reset is not None:
+            on_reset(lo, td)
+        finished = torch.zeros(len(chunk), dtype=torch.bool)
+        for t in range(scenario.longest_episode):
+            td = act_on_unfinished(actor, td, finished)
+            out, td = env.step_and_maybe_reset(td)
+            on_step(lo, t, out, finished)
+            finished |= out["next", "done"].reshape(-1).cpu()
+            if finished.all():
+                break
+        env.close()
 
 
 def act_on_unfinished(actor, td, finished: torch.Tensor):

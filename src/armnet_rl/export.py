@@ -32,12 +32,12 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.modules import QValueActor
 
-from .agent import make_scene, make_train_env, run_scenario
+from .agent import make_scene, run_scenario
 from .cli import exit_on_user_error
 from .deploy import ArmController
 from .task import grid_starts
 from .errors import ConfigError
-from .evaluation import act_on_unfinished, select_starts
+from .evaluation import greedy_episodes, select_starts
 from .files import atomic_path, write_json
 from .models import INPUT_SCALE, ArmNet
 from .netx_sim import NetxSim
@@ -295,34 +295,22 @@ def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[
     n = len(starts)
     was_training = qnet.training
     qnet.eval()
-    recorded: list[list[tuple[np.ndarray, bool, np.ndarray]]] = []  # per episode: (frame, reset, Q) per step
+    recorded: list[list[tuple[np.ndarray, bool, np.ndarray]]] = [[] for _ in starts]  # per episode: (frame, reset, Q) per step
     centred = 0
-    batch = cfg.eval.batch
-    for lo in range(0, n, batch):
-        chunk = starts[lo : lo + batch]
-        env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=cfg.eval.augment, seed=lo)
-        env.append_transform(qnet.make_tensordict_primer())
-        actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=env.action_spec, action_space="one_hot")
-        episodes_here = [[] for _ in chunk]
-        td = env.reset()
-        finished = torch.zeros(len(chunk), dtype=torch.bool)
-        for _ in range(scenario.longest_episode):
-            td = act_on_unfinished(actor, td, finished)
-            obs = td["observation"].cpu().numpy()
-            q = td["action_value"].cpu().double().numpy()
-            # The module counts frames since its last reset: 1 where it started from zero.
-            reset = (td.get(("next", *STEP_KEY)).reshape(-1) == 1).cpu().numpy()
-            for j in np.flatnonzero(~finished.numpy()):
-                episodes_here[j].append((obs[j].copy(), bool(reset[j]), q[j]))
-            out, td = env.step_and_maybe_reset(td)
-            nxt = out["next"].cpu()
-            done = nxt["done"].reshape(-1)
-            centred += int((nxt["success"].reshape(-1) & done & ~finished).sum())
-            finished |= done
-            if finished.all():
-                break
-        env.close()
-        recorded += episodes_here
+    actor = QValueActor(qnet, in_keys=list(qnet.in_keys), action_space="one_hot")
+
+    def on_step(lo, t, out, finished):
+        nonlocal centred
+        obs = out["observation"].cpu().numpy()
+        q = out["action_value"].cpu().double().numpy()
+        # The module counts frames since its last reset: 1 where it started from zero.
+        reset = (out.get(("next", *STEP_KEY)).reshape(-1) == 1).cpu().numpy()
+        for j in np.flatnonzero(~finished.numpy()):
+            recorded[lo + j].append((obs[j].copy(), bool(reset[j]), q[j]))
+        nxt = out["next"].cpu()
+        centred += int((nxt["success"].reshape(-1) & nxt["done"].reshape(-1) & ~finished).sum())
+
+    greedy_episodes(cfg, actor, qnet, scene, starts, cfg.eval.batch, on_step)
     qnet.train(was_training)
 
     return recorded, centred, {"episodes": n, "scenario": scenario.name, "max_len": cfg.seq.max_len,
