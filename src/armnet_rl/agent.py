@@ -3,7 +3,8 @@
 Parts (TorchRL's reference-script layout): the training env (:func:`make_train_env`), the
 Q-network and greedy actor (:func:`make_actor`), epsilon-greedy exploration
 (:func:`make_exploration`), the collector (:func:`make_collector`), the prioritized replay
-buffer (:func:`make_replay_buffer`), the DQN loss with its hard target update
+buffer (:func:`make_replay_buffer`, whose camera frames live once in a frame ring,
+:func:`make_frame_store` and :mod:`armnet_rl.replay`), the DQN loss with its hard target update
 (:func:`make_loss`), the optimiser (:func:`make_optimizer`), and one optimisation step
 (:meth:`Agent.update`).
 
