@@ -8,6 +8,12 @@ defaults:
   - _self_
 
 hydra:
+  # The run's log (train.log in the run directory, and stderr): start or resume, each validation,
+  # a stop by signal, the final result. stdout keeps the one result line.
+  job_logging:
+    handlers:
+      console:
+        stream: ext://sys.stderr
   callbacks:
     failed_jobs:
       _target_: armnet_rl.cli.FailedJobs

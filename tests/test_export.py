@@ -326,6 +326,7 @@ def test_the_simulator_checks_its_input(tmp_path):
 
 def test_relu_variant_from_the_config_and_old_configs_stay_tanh():
     from omegaconf import OmegaConf
+    from omegaconf.errors import ValidationError
 
     from armnet_rl.config import Config, ConfigError, validate
     from test_training import make_cfg
@@ -334,9 +335,12 @@ def test_relu_variant_from_the_config_and_old_configs_stay_tanh():
     assert (cfg.model.kind, cfg.model.threshold, cfg.model.dense_activation) == ("sigma_delta", 0.5, "relu")
     old = OmegaConf.merge(OmegaConf.structured(Config), {"model": {"kind": "sigma_delta", "threshold": 0.5}})
     assert old.model.dense_activation == "tanh"
-    cfg.model.dense_activation = "gelu"
+    with pytest.raises(ValidationError, match="'gelu', expected one of \\[tanh, relu\\]"):
+        cfg.model.dense_activation = "gelu"  # refused by the schema's Choice type, as Hydra refuses the override
+    built = Config()
+    built.model.dense_activation = "gelu"  # a dataclass built in Python is checked by validate
     with pytest.raises(ConfigError, match="model.dense_activation='gelu'.*tanh, relu"):
-        validate(cfg)
+        validate(built)
 
 
 def test_the_deployable_variant_from_the_config():

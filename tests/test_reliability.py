@@ -101,6 +101,9 @@ def test_a_job_slurm_restarted_resumes_from_its_checkpoint(tmp_path, photo):
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"resuming {run_dir} at frame 160" in r.stderr
+    # The run's own log says so too, and what it ended with (README, Logs).
+    log = (run_dir / "train.log").read_text()
+    assert f"resuming {run_dir} at frame 160" in log and "grid starts centred" in log and "final evaluation" in log
     frames = [int(line.split(",")[0]) for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     assert frames == sorted(set(frames)) and frames[-1] == 320
     # With the restart count but no checkpoint (a job requeued before its first one), a new run starts.

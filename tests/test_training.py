@@ -142,15 +142,19 @@ def _cli(*args, timeout=300):
         (["train.frames=abc"], "train.frames"),
         (["train.frames=0"], "train.frames=0"),
         (["optim.lr=-1"], "optim.lr=-1"),
-        (["env.scenario=middle"], "env.scenario='middle'"),
+        (["env.scenario=middle"], "env.scenario=middle: Invalid value 'middle', expected one of [far, close, varying]"),
+        (["model.dense_activation=gelu"], "expected one of [tanh, relu]"),
         (["trian.frames=10"], "trian"),
+        (["+trian.frames=10"], "trian is not a config key: the config has env, model"),
+        (["+train.frmes=10"], "train.frmes is not a config key: train has frames"),
+        (["seq=bogus"], "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable"),
     ],
 )
 def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):
     r = _cli("train.py", *args, f"hydra.run.dir={tmp_path}/run")
     assert r.returncode == 2, r.stderr
     assert match in r.stderr
-    assert "Traceback" not in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_resume_without_checkpoint_exits_2(tmp_path):

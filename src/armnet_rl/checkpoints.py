@@ -124,11 +124,11 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
     task, vec = _task(p.env), _vector_env(p.env)
     payload = {
         "version": CHECKPOINT_VERSION,
-        "model_kind": p.cfg.model.kind,
-        "seq": p.cfg.seq.mode,
+        "model_kind": str(p.cfg.model.kind),
+        "seq": str(p.cfg.seq.mode),
         "frames": frames,
         "updates": p.agent.updates,
-        "config": OmegaConf.to_container(p.cfg, resolve=True),
+        "config": OmegaConf.to_container(p.cfg, resolve=True, enum_to_str=True),
         "model": p.qnet.net.state_dict(),
         "loss": p.agent.loss.state_dict(),
         "optim": p.agent.optim.state_dict(),

@@ -13,6 +13,8 @@ added to the reward (see README, Training).
 """
 from __future__ import annotations
 
+import dataclasses
+import enum
 import functools
 import math
 from dataclasses import dataclass, field
@@ -22,9 +24,44 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
+from .augment import PRESETS
 from .errors import ConfigError
+from .models import DENSE_ACTIVATIONS, KINDS
+from .task import SCENARIOS
 
-__all__ = ["Config", "ConfigError", "register", "validate"]
+__all__ = ["Choice", "Config", "ConfigError", "register", "validate"]
+
+
+class Choice(str, enum.Enum):
+    """A config value from a fixed list. OmegaConf refuses any other name when Hydra composes the
+    config (or a tool applies an override); the member reads, compares, hashes and prints as its
+    plain string, so ``cfg.seq.mode == "fixed"`` and ``f"{cfg.model.kind}"`` work as before."""
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+    __repr__ = str.__repr__
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(m.value for m in cls)
+
+
+def _choice(name: str, names) -> type[Choice]:
+    return Choice(name, [(n, n) for n in names])
+
+
+# The layers' own lists where they have one, so that a new option is added in one place.
+Scenario = _choice("Scenario", SCENARIOS)
+Augment = _choice("Augment", PRESETS)
+ActionSet = _choice("ActionSet", ("paper", "fine"))  # fine: Scenario.fine_step_cm, set by the factories
+ModelKind = _choice("ModelKind", KINDS)
+DenseActivation = _choice("DenseActivation", DENSE_ACTIVATIONS)
+SeqMode = _choice("SeqMode", ("fixed", "variable"))  # the env's frames and the Q-network's unroll (qnet.SEQS)
+Learner = _choice("Learner", ("window", "stored"))
+Storage = _choice("Storage", ("memory", "memmap"))
+LossFunction = _choice("LossFunction", ("smooth_l1", "l2"))
+LrSchedule = _choice("LrSchedule", ("cosine", "constant"))
+Logger = _choice("Logger", ("csv", "tensorboard", "none"))
 
 
 @dataclass
@@ -40,7 +77,7 @@ class SceneConfig:
 
 @dataclass
 class EnvConfig:
-    scenario: str = "far"  # far | close | varying (views of 20 to 40 cm, one per episode)
+    scenario: Scenario = Scenario.far  # far | close | varying (views of 20 to 40 cm, one per episode)
     num_envs: int = 16  # envs stepped together by the collector
     obs_size: int = 40
     grey: bool = False
@@ -50,16 +87,16 @@ class EnvConfig:
     max_steps: Optional[int] = None
     final_reward_scale: Optional[float] = None
     success_reward: Optional[float] = None  # None: 10, the bonus for entering the success radius
-    augment: str = "none"  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
+    augment: Augment = Augment.none  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
     # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
     # quarter step (0.75 cm far) unless success_radius_cm is given
-    actions: str = "paper"
+    actions: ActionSet = ActionSet.paper
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 
 @dataclass
 class ModelConfig:
-    kind: str = "sigma_delta"  # sigma_delta | ann
+    kind: ModelKind = ModelKind.sigma_delta  # sigma_delta | ann
     threshold: float = 0.5  # hidden layers, in activation units (the paper's 0.5)
     # The input layer sees pixels in [0, 1]: the paper's 0.5 read in the camera's grey levels
     # (0.5 / 255) sends every change of one level or more, so the input is not degraded.
@@ -71,7 +108,7 @@ class ModelConfig:
     scale_grad: float = 1.5
     tau_grad: float = 1.0
     # After dense 100: tanh (the paper) | relu (the variant Lava-DL netx deploys; conf/model/sigma_delta_relu.yaml).
-    dense_activation: str = "tanh"
+    dense_activation: DenseActivation = DenseActivation.tanh
     # Fake-quantise every weight (and bias) in the forward pass as the netx export stores it (8 bits),
     # straight-through gradient: the trained net is the deployed one (conf/model/sigma_delta_netx.yaml).
     quantize_weights: bool = False
@@ -87,7 +124,7 @@ class ModelConfig:
 
 @dataclass
 class SeqConfig:
-    mode: str = "fixed"  # fixed | variable
+    mode: SeqMode = SeqMode.fixed  # fixed | variable
     frames: int = 5  # fixed: frames per decision
     # variable: the state resets after this many frames; null: never inside an episode (the
     # robot's mode, conf/seq/robot.yaml)
@@ -96,7 +133,7 @@ class SeqConfig:
     # window: re-run the last `window` frames from the zero state (exact when they reach back to
     # the last reset); stored: the policy's state is stored with each transition (exact, 1 frame
     # per sample; its delta references, 146 kB per transition).
-    learner: str = "window"
+    learner: Learner = Learner.window
     # learner=window: frames re-run per transition; null: max_len. Needed with max_len=null.
     window: Optional[int] = None
 
@@ -110,7 +147,7 @@ class CollectorConfig:
 @dataclass
 class BufferConfig:
     capacity: int = 100_000
-    storage: str = "memory"  # memory | memmap (LazyMemmapStorage under the run dir)
+    storage: Storage = Storage.memory  # memory | memmap (LazyMemmapStorage under the run dir)
     # Frames the frame ring keeps beyond one per transition, for episode starts, as a fraction of
     # the capacity: enough while episodes average at least 1 / frame_reserve steps (armnet_rl.replay).
     frame_reserve: float = 0.25
@@ -124,7 +161,7 @@ class BufferConfig:
 class LossConfig:
     gamma: float = 0.95
     double_dqn: bool = False
-    loss_function: str = "smooth_l1"  # smooth_l1 | l2
+    loss_function: LossFunction = LossFunction.smooth_l1  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
     # Sparsity: add synops_weight x sum(|event| x fan-out) / ANN MACs per frame to the loss
     # (Lava-DL's event-rate loss, weighted by each event's cost); 0: off, the paper's loss.
@@ -134,7 +171,7 @@ class LossConfig:
 @dataclass
 class OptimConfig:
     lr: float = 0.001  # the paper: 0.01, which diverges here (see README, Training)
-    lr_schedule: str = "cosine"  # cosine (from lr down to 0 at train.frames) | constant
+    lr_schedule: LrSchedule = LrSchedule.cosine  # cosine (from lr down to 0 at train.frames) | constant
     weight_decay: float = 0.0
     frames_per_update: int = 10  # one optimisation step per this many collected frames
     max_grad_norm: float = 10.0
@@ -154,7 +191,7 @@ class EvalConfig:
     periodic_starts: int = 256  # random starts (a fixed validation set, not grid points) of each periodic evaluation
     select_best: bool = True  # the final evaluation uses the weights that did best on the validation set
     batch: int = 1024  # starts evaluated together
-    augment: str = "none"  # camera faults during evaluation: none | faults
+    augment: Augment = Augment.none  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
     # Variable sigma-delta runs: grid starts on which eval.json's learner_gap compares the
     # learner's Q (re-run on the stored window) with the acting policy's, step by step.
@@ -181,7 +218,7 @@ class Config:
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    logger: str = "csv"  # csv | tensorboard | none
+    logger: Logger = Logger.csv  # csv | tensorboard | none
     seed: int = 0
     device: str = "cpu"
     resume: bool = False
@@ -193,9 +230,35 @@ def register() -> None:
     ConfigStore.instance().store(name="base_config", node=Config)
 
 
-def _choice(value, name, options):
-    if value not in options:
-        raise ConfigError(f"{name}={value!r} is not valid: expected one of {', '.join(options)}")
+def _check_choice(value, name, choice: type[Choice]):
+    if value not in choice.names():
+        raise ConfigError(f"{name}={value!r} is not valid: expected one of {', '.join(choice.names())}")
+
+
+def _no_unknown_keys(node: DictConfig, schema: type, prefix: str = "") -> None:
+    """Hydra lets ``+key=value`` add a key the schema does not have; nothing would read it."""
+    known = {f.name: f for f in dataclasses.fields(schema)}
+    for key in node.keys():
+        if key not in known:
+            where = prefix.rstrip(".") or "the config"
+            raise ConfigError(f"{prefix}{key} is not a config key: {where} has {', '.join(known)}")
+        f = known[key]
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and isinstance(node[key], DictConfig):
+            _no_unknown_keys(node[key], type(default), f"{prefix}{key}.")
+
+
+@functools.cache
+def _choice_fields(schema: type, prefix: str = "") -> tuple[tuple[str, type[Choice]], ...]:
+    """Every Choice-typed field of the schema, dotted, with its type: ``(("env.scenario", Scenario), ...)``."""
+    out = []
+    for f in dataclasses.fields(schema):
+        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        if isinstance(default, Choice):
+            out.append((prefix + f.name, type(default)))
+        elif dataclasses.is_dataclass(default):
+            out.extend(_choice_fields(type(default), f"{prefix}{f.name}."))
+    return tuple(out)
 
 
 def _positive(value, name, allow_zero=False):
@@ -224,18 +287,12 @@ def _device(name: str) -> None:
 def validate(cfg: DictConfig | Config) -> None:
     """Check values that the schema's types cannot; raises :class:`ConfigError` on the first bad one."""
     c = cfg
-    _choice(c.env.scenario, "env.scenario", ("far", "close", "varying"))
-    _choice(c.model.kind, "model.kind", ("sigma_delta", "ann"))
-    _choice(c.model.dense_activation, "model.dense_activation", ("tanh", "relu"))
-    _choice(c.seq.mode, "seq.mode", ("fixed", "variable"))
-    _choice(c.seq.learner, "seq.learner", ("window", "stored"))
-    _choice(c.logger, "logger", ("csv", "tensorboard", "none"))
-    _choice(c.buffer.storage, "buffer.storage", ("memory", "memmap"))
-    _choice(c.loss.loss_function, "loss.loss_function", ("smooth_l1", "l2"))
-    _choice(c.optim.lr_schedule, "optim.lr_schedule", ("constant", "cosine"))
-    _choice(c.env.augment, "env.augment", ("none", "faults"))
-    _choice(c.env.actions, "env.actions", ("paper", "fine"))
-    _choice(c.eval.augment, "eval.augment", ("none", "faults"))
+    if isinstance(c, DictConfig):
+        _no_unknown_keys(c, Config)
+    # The choices (env.scenario, model.kind, seq.mode, ...) are Choice enums: OmegaConf refuses any
+    # other name when the config is composed. A Config built in Python skips that, so check here too.
+    for name, choice in _choice_fields(Config):
+        _check_choice(_get(c, name), name, choice)
     for name in ("env.num_envs", "env.obs_size", "seq.frames", "collector.frames_per_batch",
                  "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
                  "train.frames", "eval.periodic_starts", "eval.batch", "eval.gap_starts", "exploration.annealing_frames",

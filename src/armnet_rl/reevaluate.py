@@ -76,7 +76,7 @@ def ship_policy(run: Path, dest: Path) -> Path:
     weights, info = trained_weights(run, cfg, payload, with_info=True)
     cfg.resume = False
     save_yaml(cfg, dest / ".hydra" / "config.yaml")
-    save_torch({"model": weights, "model_kind": cfg.model.kind, **info}, dest / "checkpoints" / "best.pt")
+    save_torch({"model": weights, "model_kind": str(cfg.model.kind), **info}, dest / "checkpoints" / "best.pt")
     if (run / "eval.json").is_file():
         copy_file(run / "eval.json", dest / "eval.json")
     return dest

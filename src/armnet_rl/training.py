@@ -11,9 +11,10 @@ uninterrupted run, to the frame.
 """
 from __future__ import annotations
 
+import contextlib
+import logging
 import random
 import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from . import agent as A
 from .camera import Camera
@@ -34,6 +36,9 @@ from .files import save_torch, save_yaml, write_json
 from .metrics import Metrics, batch_metrics
 
 __all__ = ["run", "build", "collect", "Parts"]
+
+# Under train.py, Hydra sends these to the run's train.log and to stderr (conf/config.yaml).
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -132,7 +137,9 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         Camera(p.scene, v, out_size=cfg.env.obs_size)  # a view that does not fit fails now, not after training
     frames = restore(p, payload, run_dir) if payload else 0
     if payload:
-        print(f"resuming {run_dir} at frame {frames}", file=sys.stderr)
+        log.info(f"resuming {run_dir} at frame {frames}")
+    else:
+        log.info(f"training {cfg.model.kind}/{cfg.seq.mode}/{cfg.env.scenario} for {cfg.train.frames} frames in {run_dir}")
     metrics = Metrics(cfg, run_dir, frames if payload else None)
     budget = cfg.train.frames
     n_updates = A.updates_per_batch(cfg)
@@ -145,56 +152,60 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     t0 = time.perf_counter()
     validation_s = 0.0  # time spent in the periodic evaluations, kept out of "train_s"
     last = {}
-    try:
-        it = iter(p.collector)
-        while frames < budget and stop.signal is None:
-            data = collect(p, it, frames)
-            n = data.numel()
-            frames += n
-            p.egreedy.step(n)
-            p.agent.store(data)
-            row = {"frames": frames, "epsilon": float(p.egreedy.eps)}
-            row.update(batch_metrics(data))
-            if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
-                row["beta"] = p.agent.anneal_beta(frames)
-                row["lr"] = p.agent.anneal_lr(frames)
-                # The learner's synops are logged from the batch's last update: a sample is enough.
-                steps = [p.agent.update(measure=i == n_updates - 1) for i in range(n_updates)]
-                row["loss"] = float(np.mean([s["loss"] for s in steps]))
-                row["train_synops_per_frame"] = steps[-1]["synops_per_frame"]
-                if not np.isfinite(row.get("mean_q", 0.0)):
-                    raise DivergedError(f"non-finite Q-values at frame {frames}")
-            row["updates"] = p.agent.updates
-            row["time_s"] = time.perf_counter() - t0
-            row["train_s"] = row["time_s"] - validation_s
-            if cfg.eval.every_frames and frames >= next_eval:
-                next_eval = _next_multiple(frames, cfg.eval.every_frames)
-                t_eval = time.perf_counter()
-                res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
-                validation_s += time.perf_counter() - t_eval
-                row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
-                           event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
-                keep_if_best(p, res, frames)
-                last = res
-            metrics.log(row)
-            if interrupt_at is not None and frames >= interrupt_at:
-                stop.signal = signal.SIGTERM
-            if frames >= next_ckpt or frames >= budget or stop.signal is not None:
-                next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
-                save_checkpoint(p, run_dir, frames)
+    # Log lines go above the progress bar instead of through it.
+    with logging_redirect_tqdm() if pbar is not None else contextlib.nullcontext():
+        try:
+            it = iter(p.collector)
+            while frames < budget and stop.signal is None:
+                data = collect(p, it, frames)
+                n = data.numel()
+                frames += n
+                p.egreedy.step(n)
+                p.agent.store(data)
+                row = {"frames": frames, "epsilon": float(p.egreedy.eps)}
+                row.update(batch_metrics(data))
+                if frames >= cfg.collector.init_random_frames and len(p.agent.buffer) >= cfg.buffer.batch_size:
+                    row["beta"] = p.agent.anneal_beta(frames)
+                    row["lr"] = p.agent.anneal_lr(frames)
+                    # The learner's synops are logged from the batch's last update: a sample is enough.
+                    steps = [p.agent.update(measure=i == n_updates - 1) for i in range(n_updates)]
+                    row["loss"] = float(np.mean([s["loss"] for s in steps]))
+                    row["train_synops_per_frame"] = steps[-1]["synops_per_frame"]
+                    if not np.isfinite(row.get("mean_q", 0.0)):
+                        raise DivergedError(f"non-finite Q-values at frame {frames}")
+                row["updates"] = p.agent.updates
+                row["time_s"] = time.perf_counter() - t0
+                row["train_s"] = row["time_s"] - validation_s
+                if cfg.eval.every_frames and frames >= next_eval:
+                    next_eval = _next_multiple(frames, cfg.eval.every_frames)
+                    t_eval = time.perf_counter()
+                    res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                    validation_s += time.perf_counter() - t_eval
+                    row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
+                               event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
+                    keep_if_best(p, res, frames)
+                    last = res
+                    log.info(f"frame {frames}: {res['success_rate']:.1%} of {res['n_starts']} validation starts centred, "
+                             f"mean error {res['mean_error_cm']:.2f} cm")
+                metrics.log(row)
+                if interrupt_at is not None and frames >= interrupt_at:
+                    stop.signal = signal.SIGTERM
+                if frames >= next_ckpt or frames >= budget or stop.signal is not None:
+                    next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
+                    save_checkpoint(p, run_dir, frames)
+                if pbar is not None:
+                    pbar.update(n)
+                    pbar.set_postfix(eps=f"{p.egreedy.eps.item():.2f}",
+                                     success=f"{last.get('success_rate', float('nan')):.2f}", refresh=False)
+        finally:
+            stop.uninstall()
             if pbar is not None:
-                pbar.update(n)
-                pbar.set_postfix(eps=f"{p.egreedy.eps.item():.2f}",
-                                 success=f"{last.get('success_rate', float('nan')):.2f}", refresh=False)
-    finally:
-        stop.uninstall()
-        if pbar is not None:
-            pbar.close()
-        p.collector.shutdown()
+                pbar.close()
+            p.collector.shutdown()
     if stop.signal is not None:
         name = signal.Signals(stop.signal).name
-        print(f"stopped by {name} at frame {frames}; checkpoint written. Resume with: "
-              f"python train.py resume=true hydra.run.dir={run_dir}", file=sys.stderr)
+        log.warning(f"stopped by {name} at frame {frames}; checkpoint written. Resume with: "
+                    f"python train.py resume=true hydra.run.dir={run_dir}")
         return {}
     return finish(cfg, p, run_dir, frames, time.perf_counter() - t0)
 
@@ -231,7 +242,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
         selected = {"frames": int(p.best["frames"]), "rule": "best on validation starts",
                     "validation_success_rate": p.best["success_rate"],
                     "validation_mean_error_cm": p.best["mean_error_cm"]}
-        save_torch({"model": p.best["model"], **selected, "model_kind": cfg.model.kind},
+        save_torch({"model": p.best["model"], **selected, "model_kind": str(cfg.model.kind)},
                    run_dir / "checkpoints" / "best.pt")
     t0 = time.perf_counter()
     res = evaluate(cfg, p.actor, p.qnet, p.scene, starts)
@@ -245,6 +256,8 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
     write_json(run_dir / "eval.json", summary)
+    log.info(f"final evaluation ({selected['rule']}, frame {selected['frames']}): {res['success_rate']:.2%} of "
+             f"{res['n_starts']} grid starts centred, mean error {res['mean_error_cm']:.2f} cm; wrote {run_dir / 'eval.json'}")
     plot_final_positions(p.scene, res, run_dir / "final_positions.png",
                          title=f"{cfg.model.kind} / {cfg.seq.mode} / {scenario.name}: {res['success_rate']:.1%} centred, "
                                f"mean error {res['mean_error_cm']:.2f} cm (limit {res['lattice_limit_cm']:.2f})")
