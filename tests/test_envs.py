@@ -8,7 +8,8 @@ import torch
 
 import armnet_rl  # noqa: F401  (importing registers the env)
 from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env
-from armnet_rl.task import scenario_from
+from armnet_rl.errors import ConfigError
+from armnet_rl.task import RandomStarts, build_task, scenario_from
 
 UP, DOWN, LEFT, RIGHT = range(4)
 
@@ -242,3 +243,29 @@ def test_a_panel_inside_the_success_radius_is_refused_at_once():
     tiny = PanelScene(np.zeros((20, 20, 3), np.uint8), px_per_cm=100.0, target_px=(10.0, 10.0), pad_px=2000)
     with pytest.raises(ValueError, match="every point of the 20 x 20 px panel lies within the success radius"):
         PanelCenteringEnv("far", scene=tiny)
+
+
+
+def test_near_starts_put_that_fraction_of_episodes_near_the_target(small_scene):
+    near_task = build_task("far", small_scene, 4, RandomStarts(0.5, 6.0), 40, False, {})
+    plain = build_task("far", small_scene, 4, "random", 40, False, {})
+    half = small_scene.cm_to_px(6.0)
+
+    def in_box(starts):
+        return np.mean(np.all(np.abs(starts - plain.target) <= half, axis=1))
+
+    starts = near_task.draw_starts(4000, np.random.default_rng(0))
+    assert np.all(near_task.distance_px(starts) >= near_task.view_radius_px.max()) and np.all(starts == np.floor(starts))
+    # Half of them drawn in the box, plus the uniform half's own share of it.
+    uniform_share = in_box(plain.draw_starts(4000, np.random.default_rng(1)))
+    assert uniform_share < 0.3 and abs(in_box(starts) - (0.5 + 0.5 * uniform_share)) < 0.04
+    # The default draws exactly the random numbers it always drew (the paper's runs stay the same).
+    default = build_task("far", small_scene, 4, RandomStarts(), 40, False, {})
+    assert np.array_equal(plain.draw_starts(50, np.random.default_rng(3)), default.draw_starts(50, np.random.default_rng(3)))
+
+
+def test_near_starts_that_cannot_leave_the_success_radius_are_refused(small_scene):
+    with pytest.raises(ConfigError, match="near_cm"):
+        build_task("far", small_scene, 4, RandomStarts(0.5, 1.0), 40, False, {})
+    with pytest.raises(ConfigError, match="near_fraction=2"):
+        RandomStarts(2)

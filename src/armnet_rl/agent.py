@@ -60,7 +60,7 @@ from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .replay import FrameStore, StackFrames
 from .scene import PanelScene, builtin_panel
-from .task import Scenario, scenario_from
+from .task import RandomStarts, Scenario, scenario_from
 
 __all__ = [
     "Agent",
@@ -147,6 +147,8 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
 
     ``augment``: camera faults; default the training's ``env.augment``. ``view_cm``: play the
     scenario at this one view side (evaluation of a varying-distance run)."""
+    if isinstance(start, str) and start == "random":
+        start = RandomStarts(cfg.env.near_starts, cfg.env.near_start_cm)
     return make_env(
         run_scenario(cfg, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
         frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,

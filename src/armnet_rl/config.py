@@ -87,6 +87,10 @@ class EnvConfig:
     max_steps: Optional[int] = None
     final_reward_scale: Optional[float] = None
     success_reward: Optional[float] = None  # None: 10, the bonus for entering the success radius
+    # Training starts (not the paper's; 0: uniform over the panel, as the paper): this fraction of
+    # episodes starts within near_start_cm (null: three steps) of the target (armnet_rl.task.RandomStarts).
+    near_starts: float = 0.0
+    near_start_cm: Optional[float] = None
     augment: Augment = Augment.none  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
     # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
     # quarter step (0.75 cm far) unless success_radius_cm is given
@@ -308,6 +312,10 @@ def validate(cfg: DictConfig | Config) -> None:
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
     _positive(c.buffer.frame_reserve, "buffer.frame_reserve", allow_zero=True)
+    if not (isinstance(c.env.near_starts, (int, float)) and 0 <= c.env.near_starts <= 1):
+        raise ConfigError(f"env.near_starts={c.env.near_starts!r} is not valid: expected a number in [0, 1]")
+    if c.env.near_start_cm is not None:
+        _positive(c.env.near_start_cm, "env.near_start_cm")
     for name in ("seq.max_len", "seq.window"):
         if _get(c, name) is not None:
             _positive(_get(c, name), name)

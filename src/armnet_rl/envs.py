@@ -55,9 +55,9 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
         scenario: ``"far"`` (40 cm view, about 50 cm from the panel) or ``"close"`` (20 cm,
             about 25 cm), or a :class:`Scenario`.
         scene: the panel; default the built-in one.
-        start: ``"random"`` (uniform over the panel), ``"grid"`` (the evaluation grid,
-            start after start, in order; see ``grid_starts``) or an array ``[M, 2]`` of
-            (x, y) px walked in the same way.
+        start: ``"random"`` (uniform over the panel), a :class:`~armnet_rl.task.RandomStarts`
+            (some starts near the target), ``"grid"`` (the evaluation grid, start after start,
+            in order; see ``grid_starts``) or an array ``[M, 2]`` of (x, y) px walked in the same way.
         obs_size: side of the observation in px.
         grey: one grey channel instead of RGB.
         **scenario_overrides: fields of :class:`Scenario` to change, e.g. ``step_cm=2.0``.

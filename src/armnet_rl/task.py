@@ -18,7 +18,8 @@ from .camera import Camera
 from .errors import ConfigError
 from .scene import PanelScene, builtin_panel
 
-__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "Scenario", "PanelTask", "build_task", "grid_starts", "scenario_from"]
+__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "Scenario", "PanelTask", "RandomStarts", "build_task", "grid_starts",
+           "scenario_from"]
 
 #: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
 #: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step.
@@ -182,6 +183,23 @@ def grid_starts(scene: PanelScene, scenario: Scenario) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
+@dataclass(frozen=True)
+class RandomStarts:
+    """Random starts (``start="random"`` is ``RandomStarts()``): uniform over the panel, and with
+    probability ``near_fraction`` uniform in the square of half-side ``near_cm`` (cm, default three
+    steps) around the target instead, so that training sees the last moves onto the target more
+    often. Every start is a whole px and outside the success radius."""
+
+    near_fraction: float = 0.0
+    near_cm: float | None = None
+
+    def __post_init__(self):
+        if not (isinstance(self.near_fraction, (int, float)) and 0 <= self.near_fraction <= 1):
+            raise ConfigError(f"near_fraction={self.near_fraction!r} is not valid: expected a number in [0, 1]")
+        if self.near_cm is not None and not (isinstance(self.near_cm, (int, float)) and self.near_cm > 0):
+            raise ConfigError(f"near_cm={self.near_cm!r} is not valid: expected a number > 0 or None (three steps)")
+
+
 class PanelTask:
     """The dynamics of N centring episodes at once, in numpy. No Gymnasium, no rendering loop.
 
@@ -199,14 +217,18 @@ class PanelTask:
         """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order."""
         self.faults = faults
         self.start_list = None
-        if not isinstance(start, str):
+        self.random_starts = start if isinstance(start, RandomStarts) else RandomStarts()
+        if isinstance(start, RandomStarts):
+            start = "random"
+        elif not isinstance(start, str):
             # An explicit list of starts [M, 2] px, walked in order like the grid.
             self.start_list = np.asarray(start, dtype=np.float64).reshape(-1, 2)
             if len(self.start_list) == 0:
                 raise ConfigError("start list is empty: expected an array [M, 2] of (x, y) px, M >= 1")
             start = "grid"
         if start not in ("random", "grid"):
-            raise ConfigError(f"start must be 'random', 'grid' or an array [M, 2] of (x, y) px, got {start!r}")
+            raise ConfigError(f"start must be 'random', 'grid', a RandomStarts or an array [M, 2] of (x, y) px, "
+                              f"got {start!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
@@ -234,6 +256,10 @@ class PanelTask:
                     f"every point of the {w} x {h} px panel lies within the success radius "
                     f"({scenario.success_radius_cm:g} cm = {self.view_radius_px.max():.0f} px) of the target: "
                     "no start can be drawn; use a larger scene or a smaller env.success_radius_cm")
+            near = self.random_starts
+            if near.near_fraction > 0 and near.near_cm is not None and np.sqrt(2) * scene.cm_to_px(near.near_cm) < self.view_radius_px.max():
+                raise ConfigError(f"near starts within {near.near_cm:g} cm of the target all lie inside its success radius "
+                                  f"({scenario.success_radius_cm:g} cm): expected a larger near_cm")
         self.grid_starts = grid_starts(scene, scenario)
         self.grid_cursor = 0
         self.positions = np.zeros((num_envs, 2))
@@ -289,18 +315,30 @@ class PanelTask:
 
     # ---------------------------------------------------------------- transitions
     def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        """``count`` starts: the next grid points in order, or uniform over the panel (away from success)."""
+        """``count`` starts ``[count, 2]`` px: the next grid points in order, or random ones as
+        :class:`RandomStarts` says (outside the success radius)."""
         if self.start == "grid":
             starts = self.grid_starts if self.start_list is None else self.start_list
             idx = (self.grid_cursor + np.arange(count)) % len(starts)
             self.grid_cursor = int((self.grid_cursor + count) % len(starts))
             return starts[idx].copy()
         w, h = self.scene.size_px
+        lo, hi = np.zeros(2), np.array([w, h], dtype=np.float64)
+        near = self.random_starts
+        if near.near_fraction > 0:
+            # (Only then: the paper's runs draw exactly the random numbers they always drew.)
+            half = self.scene.cm_to_px(near.near_cm) if near.near_cm is not None else 3 * self.view_step_px.max()
+            box_lo, box_hi = np.maximum(self.target - half, 0.0), np.minimum(self.target + half + 1, hi)
+            pick = rng.random(count) < near.near_fraction
+            lo = np.where(pick[:, None], box_lo, lo)
+            hi = np.where(pick[:, None], box_hi, hi)
+        else:
+            lo, hi = np.broadcast_to(lo, (count, 2)), np.broadcast_to(hi, (count, 2))
         out = np.empty((count, 2))
         todo = np.arange(count)
         while len(todo):
             # Integer px, as grid starts are; resample starts already inside the success radius.
-            out[todo] = np.floor(rng.uniform((0, 0), (w, h), size=(len(todo), 2)))
+            out[todo] = np.floor(rng.uniform(lo[todo], hi[todo], size=(len(todo), 2)))
             todo = todo[self.distance_px(out[todo]) < self.view_radius_px.max()]
         return out
 
