@@ -162,7 +162,7 @@ def test_torchrl_env_specs_and_rollout(small_scene, seq):
         (dict(step_cm=-2.0), "step_cm must be a number > 0"),
         (dict(view_cm=45.0), "does not fit the padded scene"),
         (dict(max_steps=0), "max_steps must be an integer >= 1"),
-        (dict(start="corner"), "start must be 'random', 'grid' or an array"),
+        (dict(start="corner"), "start must be 'random', 'grid', a RandomStarts or an array"),
         (dict(spin=3), "unknown scenario fields"),
     ],
 )
