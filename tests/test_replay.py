@@ -33,28 +33,39 @@ def _collect(cfg, tmp_path, batches: int):
 
 
 @pytest.mark.parametrize("mode", [("seq=fixed",), ("seq=variable",), ("model=ann", "seq=variable"),
-                                  ("seq=robot", "seq.learner=stored"), ("seq=fixed", "buffer.storage=memmap")],
-                         ids=["fixed", "window", "single", "stored", "fixed-memmap"])
+                                  ("seq=robot", "seq.learner=stored"), ("seq=fixed", "buffer.storage=memmap"),
+                                  ("seq=robot", "seq.learner=stored", "buffer.storage=memmap")],
+                         ids=["fixed", "window", "single", "stored", "fixed-memmap", "stored-memmap"])
 def test_stacks_come_back_bit_for_bit(tmp_path, mode):
     cfg = make_cfg("model=sigma_delta", *mode, *TINY)
     expected, ended = {}, 0  # buffer row -> the observation and next observation the collector gave
     for p, data in _collect(cfg, tmp_path, 30):
-        key = p.agent.frames.key
+        keys = [ring.key for ring in p.agent.rings()]  # the frames, and the stored-state learner's states
         index = p.agent.store(data)
         flat = data.reshape(-1)
         for i, row in enumerate(index.tolist()):
-            expected[row] = (flat[key][i], flat["next", key][i])
+            expected[row] = flat[i].select(*keys, *(("next", k) for k in keys)).clone()
         ended += int(data["next", "done"].sum())
         got = p.agent.buffer[index]
-        assert torch.equal(got[key], flat[key]) and torch.equal(got["next", key], flat["next", key])
-    assert ended >= 20 and p.agent.frames.written > p.agent.frames.capacity  # resets, and the ring wrapped
+        for k in keys:
+            assert (got[k] == flat[k]).all() and (got["next", k] == flat["next", k]).all()
+    assert ended >= 20 and all(ring.written > ring.capacity for ring in p.agent.rings())  # resets, and the rings wrapped
     rows = sorted(expected)
     got = p.agent.buffer[torch.tensor(rows)]  # every row still held, after the wrap-arounds
-    assert torch.equal(got[key], torch.stack([expected[r][0] for r in rows]))
-    assert torch.equal(got["next", key], torch.stack([expected[r][1] for r in rows]))
-    assert key not in p.agent.buffer.storage[0].keys()  # the rows hold frame numbers, not frames
+    want = torch.stack([expected[r] for r in rows])
+    for k in keys:
+        assert (got[k] == want[k]).all() and (got["next", k] == want["next", k]).all()
+        assert k not in p.agent.buffer.storage[0].keys()  # the rows hold numbers, not frames or states
+    if p.agent.states is not None:
+        # A state is stored once: the ring holds one per transition (none for an episode's first,
+        # the zero state) and the in-flight margin, where the rows held a state and a next state.
+        state = sum(v.numel() * v.element_size() for v in flat[0]["sd_state"].values(True, True))
+        assert p.agent.states.capacity == 40 + 2 * 8
+        without_frames = p.agent.bytes_per_transition() - p.agent.frames.frame_bytes() / 40
+        assert (p.agent.states.capacity / 40) * state < without_frames < (p.agent.states.capacity / 40) * state + 2000
     if "buffer.storage=memmap" in mode:  # both storages are files under the run directory
         assert any((tmp_path / "frame_storage").rglob("*.memmap")) and any((tmp_path / "buffer_storage").rglob("*.memmap"))
+        assert (p.agent.states is not None) == any((tmp_path / "state_storage").rglob("*.memmap"))
 
 
 def test_fixed_mode_keeps_one_frame_per_transition(tmp_path):
@@ -84,6 +95,13 @@ def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
     assert out["stacks_bytes_per_transition"] > 10 * frame  # five frames and the next five
     assert frame < out["bytes_per_transition"] < out["stacks_bytes_per_transition"] / 3
     assert out["rss_full_mb"] > 0 and out["sample_ms"] > 0
+    # The stored-state learner: each state once, where the rows held a state and a next state.
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "learner=stored", "capacity=1600", "samples=5"],
+                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
+    assert out["learner"] == "stored" and out["stacks_bytes_per_transition"] > 2 * 72_000  # two states of 18,246 numbers
+    assert out["bytes_per_transition"] < 0.62 * out["stacks_bytes_per_transition"]  # one state, 1.2 with the margin
     bad = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "capacity=0"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr

@@ -72,8 +72,11 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     assert_matches_golden(f"small_{model}_{seq}", ev)
 
 
-# The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files.
-@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap")], ids=["variable", "fixed-memmap"])
+# The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
+# the third: the stored-state learner's state ring.
+@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap"),
+                                  ("seq=robot", "seq.learner=stored", "model.motion_compensation=true")],
+                         ids=["variable", "fixed-memmap", "stored"])
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mode):
     overrides = ["model=sigma_delta", *mode, "train.frames=480", *SMALL, *photo]
     full = run_cfg(make_cfg(*overrides), tmp_path / "full")

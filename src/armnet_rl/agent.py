@@ -11,9 +11,8 @@ buffer (:func:`make_replay_buffer`, whose camera frames live once in a frame rin
 How the variable mode learns with its state
 -------------------------------------------
 In variable mode the sigma-delta policy acts on one frame per step and carries its state
-(31,692 floats, 127 kB per env) in the TensorDict. Storing that state with every transition
-would cost 254 kB per transition (state and next state): 25 GB for 100k transitions. We do
-not store it. The state is a deterministic function of the frames seen since the last reset
+(31,692 floats, 127 kB per env) in the TensorDict. The default learner (``seq.learner=window``)
+does not store it. The state is a deterministic function of the frames seen since the last reset
 (and, with motion compensation, of the moves between them), so the env keeps the last
 ``window`` frames under ``"frames"`` (and the moves under ``"moves"``) and the learner re-runs
 the network from the zero state on the frames since the last reset (:class:`WindowQNet`).
@@ -32,8 +31,11 @@ the network from the zero state on the frames since the last reset (:class:`Wind
   each sum is recomputed from them with the current weights), not the layers' running sums, which
   hold what the weights of the time summed and would go stale as the weights change: with them a
   robot-mode run without motion compensation centred 5-26% of its validation starts. The price
-  is memory: 146 kB per transition. With weights that changed since the step was collected, the
-  references are the ones the older policy built (R2D2's stale state, here only the activations).
+  is memory: a state is 73 kB. Each is stored once, in a state ring beside the frame ring
+  (:func:`make_state_store`): a transition's state is the previous step's next state, and an
+  episode's first is the zero state, which takes no place. With weights that changed since the
+  step was collected, the references are the ones the older policy built (R2D2's stale state,
+  here only the activations).
 
 Each transition is a sample on its own, so the prioritized sampler works as in the fixed mode.
 The policy runs from the first collected frame (its warm-up actions are random, eps = 1), so
@@ -52,13 +54,14 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+from torchrl.envs import Compose
 from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import make_env
 from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
-from .replay import FrameStore, StackFrames
+from .replay import STATE_IDS, FrameStore, StackFrames
 from .scene import PanelScene, builtin_panel
 from .task import RandomStarts, Scenario, scenario_from
 
@@ -72,6 +75,7 @@ __all__ = [
     "make_exploration",
     "make_collector",
     "make_frame_store",
+    "make_state_store",
     "make_replay_buffer",
     "make_loss",
     "make_optimizer",
@@ -313,9 +317,21 @@ def make_frame_store(cfg, run_dir: Path | None = None) -> FrameStore:
                       reserve=cfg.buffer.frame_reserve, scratch_dir=scratch)
 
 
-def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None) -> TensorDictPrioritizedReplayBuffer:
+def make_state_store(cfg, run_dir: Path | None = None) -> FrameStore | None:
+    """The state ring of the stored-state learner (``seq.learner=stored``; None otherwise): each
+    policy state once, an episode's first (the zero state) not at all (:mod:`armnet_rl.replay`)."""
+    if not stores_state(cfg):
+        return None
+    scratch = _scratch(Path(run_dir or ".") / "state_storage") if cfg.buffer.storage == "memmap" else None
+    return FrameStore(STATE_KEY, 1, False, buffer_capacity(cfg), cfg.collector.frames_per_batch,
+                      scratch_dir=scratch, ids_key=STATE_IDS, zero_starts=True)
+
+
+def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None,
+                       states: FrameStore | None = None) -> TensorDictPrioritizedReplayBuffer:
     """Prioritized replay (priorities from the TD error) of transitions whose frames live in
-    ``frames``; sampling puts the frame stacks back (:class:`~armnet_rl.replay.StackFrames`)."""
+    ``frames`` (and states in ``states``); sampling puts the frame stacks and states back
+    (:class:`~armnet_rl.replay.StackFrames`)."""
     b = cfg.buffer
     capacity = buffer_capacity(cfg)
     if b.storage == "memmap":
@@ -324,7 +340,7 @@ def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None) -> 
         storage = LazyTensorStorage(capacity)
     return TensorDictPrioritizedReplayBuffer(
         alpha=b.alpha, beta=b.beta_start, storage=storage, batch_size=b.batch_size, priority_key="td_error",
-        transform=StackFrames(frames),
+        transform=StackFrames(frames) if states is None else Compose(StackFrames(frames), StackFrames(states)),
     )
 
 
@@ -356,14 +372,22 @@ class Agent:
     qnet: TensorDictModuleBase | None = None  # for the sparsity loss (loss.synops_weight)
     exclude: tuple = ()  # keys of a collector batch that the buffer does not keep (buffer_exclude_keys)
     updates: int = 0
+    states: FrameStore | None = None  # the stored-state learner's state ring (make_state_store)
+
+    def rings(self) -> list[FrameStore]:
+        return [self.frames] + ([self.states] if self.states is not None else [])
 
     def store(self, data: TensorDictBase) -> torch.Tensor:
-        """Add a collector batch ``[E, T]``: its new frames to the frame ring, its transitions
-        (without their frame stacks) to the buffer; returns the buffer rows written ``[E * T]``
-        (environment-major, as ``data.reshape(-1)``)."""
-        rows = self.frames.add(data.exclude(*self.exclude))
+        """Add a collector batch ``[E, T]``: its new frames to the frame ring (and states to the
+        state ring), its transitions (with numbers in their place) to the buffer; returns the
+        buffer rows written ``[E * T]`` (environment-major, as ``data.reshape(-1)``)."""
+        data = data.exclude(*self.exclude)
+        if self.states is not None:
+            data = self.states.add(data).reshape(data.batch_size)
+        rows = self.frames.add(data)
         index = self.buffer.extend(rows)
-        self.frames.check(index, rows)
+        for ring in self.rings():
+            ring.check(index, rows)
         return index
 
     def anneal_beta(self, frames: int) -> float:
@@ -388,13 +412,13 @@ class Agent:
 
     def bytes_per_transition(self) -> int:
         """Bytes the replay buffer holds per transition of its capacity: a transition's row
-        (everything but its frames, which are frame numbers) and its share of the frame ring."""
+        (everything but its frames and states, which are numbers) and its share of the rings."""
         storage = self.buffer.storage
         if len(storage) == 0:
             return 0
         one = storage[0]
         row = sum(t.numel() * t.element_size() for t in one.values(True, True))
-        return int(row + self.frames.frame_bytes() / storage.max_size)
+        return int(row + sum(ring.frame_bytes() for ring in self.rings()) / storage.max_size)
 
     def update(self, measure: bool = True) -> dict[str, float]:
         """One optimisation step on a prioritized sample; returns its loss, gradient norm and the

@@ -12,7 +12,8 @@ checkpointer hook, writes only the rows added since the previous checkpoint, as 
 ``checkpoints/buffer-rows/``, and the dump lists the segments that rebuild the storage. A 40k run
 so writes its buffer once (it wrote the whole preallocated storage at each of its 4 checkpoints).
 The frame ring behind the buffer (:mod:`armnet_rl.replay`) is checkpointed the same way, under
-``checkpoints/frame-rows/``, and its counters go into ``last.pt``.
+``checkpoints/frame-rows/`` (the stored-state learner's state ring under ``checkpoints/state-rows/``),
+and its counters go into ``last.pt``.
 ``p`` below is a run's ``training.Parts``.
 """
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "
 CHECKPOINT_VERSION = 1
 ROWS_DIR = "buffer-rows"  # under checkpoints/: the replay buffer's row segments
 FRAME_ROWS_DIR = "frame-rows"  # under checkpoints/: the frame ring's (armnet_rl.replay)
+STATE_ROWS_DIR = "state-rows"  # under checkpoints/: the state ring's (seq.learner=stored)
 
 
 class RowSegments(StorageCheckpointerBase):
@@ -101,11 +103,14 @@ def _row_segments(storage, rows_dir: Path, written) -> RowSegments:
 
 
 def _buffers(p, ckdir: Path) -> list[tuple[object, RowSegments, str]]:
-    """The transition buffer and the frame ring, each with its :class:`RowSegments` and the
-    subfolder of the dump that holds it."""
-    writer, frames = p.agent.buffer._writer, p.agent.frames
-    return [(p.agent.buffer, _row_segments(p.agent.buffer.storage, ckdir / ROWS_DIR, lambda: writer._write_count), "."),
-            (frames.ring, _row_segments(frames.ring.storage, ckdir / FRAME_ROWS_DIR, lambda: frames.written), "frames")]
+    """The transition buffer, the frame ring and the state ring (if any), each with its
+    :class:`RowSegments` and the subfolder of the dump that holds it."""
+    writer, frames, states = p.agent.buffer._writer, p.agent.frames, p.agent.states
+    out = [(p.agent.buffer, _row_segments(p.agent.buffer.storage, ckdir / ROWS_DIR, lambda: writer._write_count), "."),
+           (frames.ring, _row_segments(frames.ring.storage, ckdir / FRAME_ROWS_DIR, lambda: frames.written), "frames")]
+    if states is not None:
+        out.append((states.ring, _row_segments(states.ring.storage, ckdir / STATE_ROWS_DIR, lambda: states.written), "states"))
+    return out
 
 
 def _task(env):
@@ -151,6 +156,8 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
                 buffer.dumps(tmp / sub)
         payload["buffer_dir"] = name
         payload["frames_state"] = p.agent.frames.state_dict()
+        if p.agent.states is not None:
+            payload["states_state"] = p.agent.states.state_dict()
     save_torch(payload, ckdir / "last.pt")
     # Older buffers and replaced row segments go only once last.pt points past them.
     for old in ckdir.glob("buffer-*"):
@@ -196,12 +203,17 @@ def restore(p, payload: dict, run_dir: Path) -> int:
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         dump = run_dir / "checkpoints" / payload["buffer_dir"]
+        if p.agent.states is not None and "states_state" not in payload:
+            raise RunError("cannot resume: the checkpoint's replay buffer holds each transition's state and next state "
+                           "(written before the state ring); start a new run instead")
         if not dump.is_dir():
             raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
                            "deletes it once a run has finished): an exact resume needs it; start a new run instead")
         for buffer, _, sub in _buffers(p, run_dir / "checkpoints"):
             buffer.loads(dump / sub)
         p.agent.frames.load_state_dict(payload["frames_state"])
+        if p.agent.states is not None:
+            p.agent.states.load_state_dict(payload["states_state"])
     p.best = payload.get("best")
     r = payload["rng"]
     torch.set_rng_state(r["torch"])

@@ -136,7 +136,7 @@ class SeqConfig:
     # variable sigma-delta: how the learner gets the state the policy acted with.
     # window: re-run the last `window` frames from the zero state (exact when they reach back to
     # the last reset); stored: the policy's state is stored with each transition (exact, 1 frame
-    # per sample; its delta references, 146 kB per transition).
+    # per sample; its delta references, 73 kB, each state stored once).
     learner: Learner = Learner.window
     # learner=window: frames re-run per transition; null: max_len. Needed with max_len=null.
     window: Optional[int] = None

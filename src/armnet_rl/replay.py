@@ -24,6 +24,13 @@ flight. A run whose episodes average fewer than ``1 / reserve`` steps over a who
 overwrite frames that stored transitions still use: :meth:`FrameStore.check` stops it with a
 message instead (``buffer.frame_reserve``).
 
+The stored-state learner's states (``seq.learner=stored``) live in a second ring of the same
+kind, the *state ring* (key ``"sd_state"``, N = 1, numbers in ``"state_ids"``): a transition's
+state is the previous step's next state, so each state is stored once where a transition's row
+held two. An episode's first state is the zero state (the primer's, and the network resets there
+anyway), so it takes no place in the ring: its number is ``ZERO`` (-1), and sampling gives zeros
+(``zero_starts=True``). The ring then needs no reserve for episode starts.
+
 This module knows nothing of the config, the network or the env: only TensorDict keys.
 """
 from __future__ import annotations
@@ -38,9 +45,12 @@ from torchrl.envs import Transform
 
 from .errors import RunError
 
-__all__ = ["FRAME_IDS", "FrameStore", "StackFrames"]
+__all__ = ["FRAME_IDS", "FrameStore", "STATE_IDS", "StackFrames", "ZERO"]
 
 FRAME_IDS = "frame_ids"
+STATE_IDS = "state_ids"
+ZERO = -1  # the number of the zero item, which a ring with zero_starts does not store
+_NONE_NEEDED = torch.iinfo(torch.int64).max
 
 
 class FrameStore:
@@ -57,21 +67,27 @@ class FrameStore:
         reserve: extra frames for episode starts, a fraction of ``capacity``.
         scratch_dir: a folder for a memory-mapped ring (``buffer.storage=memmap``); None keeps
             it in memory.
+        ids_key: the key of the transitions' numbers (``"frame_ids"``; the state ring's ``"state_ids"``).
+        zero_starts: an episode's first item is zeros: not stored, numbered ``ZERO`` (one item
+            per observation only, ``frames=1``), and no reserve is needed.
     """
 
     def __init__(self, key, frames: int, stacked: bool, capacity: int, frames_per_batch: int,
-                 reserve: float = 0.25, scratch_dir: Path | None = None):
+                 reserve: float = 0.25, scratch_dir: Path | None = None, ids_key: str = FRAME_IDS,
+                 zero_starts: bool = False):
         if not stacked and frames != 1:
             raise ValueError(f"a single-frame observation has 1 frame, got frames={frames}")
-        self.key, self.n, self.stacked = key, frames, stacked
-        self.reserve = reserve
-        self.capacity = capacity + math.ceil(reserve * capacity) + (frames + 1) * frames_per_batch
+        if zero_starts and frames != 1:
+            raise ValueError(f"zero_starts needs one item per observation, got frames={frames}")
+        self.key, self.n, self.stacked, self.ids_key, self.zero_starts = key, frames, stacked, ids_key, zero_starts
+        self.reserve = 0.0 if zero_starts else reserve
+        self.capacity = capacity + math.ceil(self.reserve * capacity) + (frames + 1) * frames_per_batch
         storage = (LazyTensorStorage(self.capacity) if scratch_dir is None
                    else LazyMemmapStorage(self.capacity, scratch_dir=scratch_dir))
         self.ring = TensorDictReplayBuffer(storage=storage)
         self.written = 0  # frames given to the ring since the run began
         self.carried: torch.Tensor | None = None  # [E, N]: each env's observation frames for its next step
-        self.oldest = torch.full((capacity,), torch.iinfo(torch.int64).max)  # per buffer row: its oldest frame
+        self.oldest = torch.full((capacity,), _NONE_NEEDED)  # per buffer row: its oldest frame
 
     # ------------------------------------------------------------------ writing
     def add(self, data: TensorDictBase) -> TensorDictBase:
@@ -80,7 +96,8 @@ class FrameStore:
 
         Per env, the observation of a step is the previous one's frames shifted by one, with the
         previous step's next frame last; at an episode's first step (``"is_init"``) it is the
-        reset frame N times. Only reset frames and next frames are new.
+        reset frame N times (with ``zero_starts``: ``ZERO``, nothing stored). Only reset frames
+        and next frames are new.
         """
         E, T = data.batch_size
         obs, nxt = data.get(self.key), data.get(("next", self.key))
@@ -98,7 +115,10 @@ class FrameStore:
         for t in range(T):  # T steps of all E envs at once (10 with the defaults)
             s = start[:, t]
             k = int(s.sum())
-            if k:
+            if k and self.zero_starts:
+                carried = carried.clone()
+                carried[s] = ZERO
+            elif k:
                 carried = carried.clone()
                 carried[s] = torch.arange(count, count + k).unsqueeze(1).expand(k, self.n)
                 new.append(obs[s, t])
@@ -113,14 +133,16 @@ class FrameStore:
         self.ring.extend(TensorDict({"frame": frames}, batch_size=[frames.shape[0]]))
         self.written, self.carried = count, carried
         rows = data.exclude(self.key, ("next", self.key)).reshape(-1)
-        rows.set(FRAME_IDS, ids.reshape(E * T, self.n + 1))
+        rows.set(self.ids_key, ids.reshape(E * T, self.n + 1))
         return rows
 
     def check(self, index: torch.Tensor, rows: TensorDictBase) -> None:
         """Note the buffer rows ``index`` just written with ``rows``; stop the run if any stored
         transition now needs a frame the ring has overwritten."""
-        self.oldest[index] = rows.get(FRAME_IDS)[:, 0]
-        needed = min(int(self.oldest.min()), int(self.carried.min()))
+        ids = rows.get(self.ids_key)
+        self.oldest[index] = ids.masked_fill(ids == ZERO, _NONE_NEEDED).min(dim=1).values
+        carried = self.carried.masked_fill(self.carried == ZERO, _NONE_NEEDED)
+        needed = min(int(self.oldest.min()), int(carried.min()))
         if needed < self.written - self.capacity:
             raise RunError(
                 f"the replay buffer's frame ring overwrote frames that stored transitions need: the buffer held more "
@@ -131,7 +153,11 @@ class FrameStore:
     def stacks(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The observations and next observations of transitions with frame numbers ``ids``
         ``[B, N + 1]``: two ``[B, N, C, H, W]`` (``[B, C, H, W]`` unstacked) uint8 tensors."""
-        frames = self.ring.storage[(ids % self.capacity).reshape(-1)].get("frame")
+        flat = ids.reshape(-1)
+        frames = self.ring.storage[flat.clamp(min=0) % self.capacity].get("frame")
+        if self.zero_starts:
+            zero = flat == ZERO
+            frames = frames.apply(lambda x: _zero_rows(x, zero)) if isinstance(frames, TensorDictBase) else _zero_rows(frames, zero)
         frames = frames.reshape(*ids.shape, *frames.shape[1:])
         obs, nxt = frames[:, :-1], frames[:, 1:]
         return (obs, nxt) if self.stacked else (obs[:, 0], nxt[:, 0])
@@ -141,7 +167,8 @@ class FrameStore:
         if len(self.ring) == 0:
             return 0
         one = self.ring.storage[0].get("frame")
-        return self.capacity * one.numel() * one.element_size()
+        leaves = one.values(True, True) if isinstance(one, TensorDictBase) else [one]
+        return self.capacity * sum(x.numel() * x.element_size() for x in leaves)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
@@ -152,16 +179,21 @@ class FrameStore:
         self.oldest = state["oldest"].clone()
 
 
+def _zero_rows(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """``x [R, ...]`` with the rows where ``rows [R]`` is True set to zero."""
+    return x.masked_fill(rows.view(-1, *[1] * (x.ndim - 1)), 0)
+
+
 class StackFrames(Transform):
     """The replay buffer's transform: a sampled batch gets its observation and next observation
-    back from ``"frame_ids"`` (:meth:`FrameStore.stacks`)."""
+    (or state and next state) back from its numbers (:meth:`FrameStore.stacks`)."""
 
     def __init__(self, store: FrameStore):
         super().__init__(in_keys=[], out_keys=[])
         self.store = store
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        obs, nxt = self.store.stacks(td.get(FRAME_IDS))
+        obs, nxt = self.store.stacks(td.get(self.store.ids_key))
         td.set(self.store.key, obs)
         td.set(("next", self.store.key), nxt)
         return td

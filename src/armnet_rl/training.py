@@ -73,9 +73,9 @@ def build(cfg, run_dir: Path) -> Parts:
     value = A.make_value_network(cfg, qnet, env.action_spec)
     loss, target = A.make_loss(cfg, value)
     optim = A.make_optimizer(cfg, loss)
-    frames = A.make_frame_store(cfg, run_dir)
-    buffer = A.make_replay_buffer(cfg, frames, run_dir)
-    agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet))
+    frames, states = A.make_frame_store(cfg, run_dir), A.make_state_store(cfg, run_dir)
+    buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
+    agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states)
     return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
 
 
