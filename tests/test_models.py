@@ -91,6 +91,37 @@ def test_a_zero_state_is_the_reset():
         torch.testing.assert_close(q_t[:, 0], q[:, t], atol=1e-5, rtol=1e-4)
 
 
+@pytest.mark.parametrize("threshold,input_levels", [(0.5, 0.5), (0.5, 4), (0.0, 0)])
+def test_from_the_zero_state_all_steps_at_once_is_the_layer_by_layer_network(threshold, input_levels):
+    """From the zero state ArmNet runs each synapse on its sender's reconstruction over all steps
+    at once; from a given state, layer by layer on the weighted events with running sums. The
+    same network: Q, state, counted events and the event cost's gradient agree to float rounding."""
+    from armnet_rl.sdnn import EventCost
+
+    torch.manual_seed(0)
+    net = ArmNet("sigma_delta", threshold=threshold, input_threshold=input_levels / 255)
+    frames = torch.randint(0, 256, (8, 5, 3, 40, 40), dtype=torch.uint8)
+    reset = torch.zeros(8, 5, dtype=torch.bool)
+    reset[3, 2] = True  # a reset inside the sequence
+    runs = []
+    for state in (None, net.zero_state(8)):
+        counter, cost = ActivityCounter(), EventCost(net.macs_per_frame())
+        q, new_state = net(frames, state, reset, counter=counter, cost=cost)
+        net.zero_grad()
+        (q.square().sum() + 100 * cost.penalty()).backward()
+        runs.append((q.detach(), new_state, counter.summary(), float(cost.synops),
+                     [p.grad.clone() for p in net.parameters()]))
+    (q1, s1, c1, e1, g1), (q2, s2, c2, e2, g2) = runs
+    torch.testing.assert_close(q1, q2, atol=2e-6, rtol=1e-5)
+    assert set(s1) == set(s2) == set(net.state_names)
+    for name in s1:
+        torch.testing.assert_close(s1[name], s2[name], atol=1e-5, rtol=1e-5)
+    # Every layer's events and synops (a given state marks no first frame, so only the totals compare).
+    assert c1["per_decision"] == c2["per_decision"] and c1["per_decision"]["total"]["synops_exact"] > 0 and e1 == e2
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(a, b, atol=1e-4 * float(b.abs().max()), rtol=1e-4)
+
+
 def test_with_a_threshold_every_layer_is_the_ann_on_reconstructions_within_the_threshold():
     """The bound, layer by layer: each delta's reconstruction ``*_ref`` is within ``threshold`` of
     what the ANN layer computes from the previous reconstruction, and Q is the output layer on

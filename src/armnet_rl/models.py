@@ -37,7 +37,8 @@ from torch import Tensor, nn
 
 from .errors import ConfigError
 from .sdnn import (NO_MOVE, WEIGHT_MANT, ActivityCounter, Conv, Dense, EventCost, Flatten, Input, Output, State,
-                   NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, threshold_value, revealed_fan_in, shift_frames, weight_factor, weight_mantissa)
+                   NETX_MAX_VALUE_SCALE, bias_value, fake_quantize, threshold_value, revealed_fan_in, shift_frames, weight_factor, weight_mantissa,
+                   changes, straight_through)
 
 KINDS = ("ann", "sigma_delta")
 DENSE_ACTIVATIONS = ("tanh", "relu")
@@ -354,6 +355,8 @@ class ArmNet(nn.Module):
             return self._forward_compensated(x, state, reset, moves, counter, first if counter is not None else None,
                                              params, cost)
         layer_reset = None if reset is None or T == 1 else reset
+        if state is None and not self.layers["input"].delta.learnable:
+            return self._forward_reconstructed(x, layer_reset, counter, first if counter is not None else None, params, cost)
         new_state: State = {}
         for name, layer in self.layers.items():
             if counter is not None:
@@ -364,6 +367,52 @@ class ArmNet(nn.Module):
             x, out_state = layer(x, layer_state, layer_reset, **params.get(name, {}))
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
         return x, new_state
+
+    def _forward_reconstructed(self, x, reset, counter, first, params, cost) -> tuple[Tensor, State]:
+        """From the zero state, each layer on all ``T`` steps at once (fixed thresholds).
+
+        Each synapse runs on its sender's reconstruction ``x_hat``, which equals the running sum
+        of its weighted events, by linearity (``Sigma(W * events) = W * x_hat``): no layer sums
+        over time and only the delta encoders step through ``T``. ``x_hat`` carries the input's
+        gradient (straight-through, as the events do in :meth:`forward`'s layer-by-layer path).
+        The state it returns is the one that path returns: sums without bias, and references.
+        """
+        B, T = x.shape[:2]
+        want_events = counter is not None or cost is not None
+        new: State = {}
+        received = events = None  # what the next synapse receives: x_hat (with gradient), events
+        for name, layer in self.layers.items():
+            if isinstance(layer, Flatten):
+                received = received.flatten(2)
+                events = None if events is None else events.flatten(2)
+                continue
+            given = params.get(name, {})
+            if isinstance(layer, Input):
+                h, delta = x, layer.delta
+            else:
+                if counter is not None:
+                    layer.count(events, first, counter, name)
+                if cost is not None:
+                    cost.add(events, layer.fan_out(events.shape[2:], events.device))
+                w, b = layer._params(given.get("weight"), given.get("bias"))
+                if isinstance(layer, Conv):
+                    z = F.conv2d(received.flatten(0, 1), w, None, layer.synapse.stride).unflatten(0, (B, T))
+                    z_bias = b.view(-1, 1, 1)
+                else:
+                    z, z_bias = F.linear(received, w), b
+                new[f"{name}_sigma"] = z[:, -1].detach()
+                if isinstance(layer, Output):
+                    return z + z_bias, new
+                h = layer.neuron.activation(z + z_bias)
+                delta = layer.neuron.delta
+            x_hat, sent = delta.reconstruct(h, reset, given.get("threshold"), events=want_events)
+            new[f"{name}_ref"] = x_hat[:, -1]
+            received = straight_through(h, x_hat)
+            if cost is not None:  # the events with the exact changes' gradient, for the sparsity loss
+                exact = changes(h, reset)
+                sent = sent + (exact - exact.detach())
+            events = sent
+        raise AssertionError("ArmNet ends with its Output layer")
 
     # ----- motion compensation --------------------------------------------------------------
     def _forward_compensated(self, x, state, reset, moves, counter, first, params, cost) -> tuple[Tensor, State]:

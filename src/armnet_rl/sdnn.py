@@ -24,6 +24,9 @@ Conventions (unlike slayer, time is the second axis, not the last):
   state *at* that step (before processing it), as TorchRL's ``is_init`` means.
 - The synapses run on all ``T`` steps in one call and sigma is a cumulative sum; only the
   thresholded delta loops over ``T``, because each step depends on what the previous one sent.
+  From the zero state a network need not sum at all: ``Sigma(W * events) = W * x_hat``, so
+  ``ArmNet`` runs each synapse on its sender's reconstruction (``Delta.reconstruct``), with the
+  input's gradient (``straight_through``): the same network, with fewer element-wise passes.
 
 Gradients: straight-through for the input, as slayer does: the backward of ``Delta`` is that of
 the exact difference ``x[t] - x[t-1]``, so ``Sigma(Delta(x))`` has the identity as gradient and
@@ -57,6 +60,8 @@ __all__ = [
     "EventCost",
     "NO_MOVE",
     "shift_frames",
+    "changes",
+    "straight_through",
     "Conv",
     "Delta",
     "Dense",
@@ -83,6 +88,28 @@ def _check_sequence(x: Tensor, min_dim: int, what: str) -> None:
 def _check_reset(reset: Tensor | None, x: Tensor) -> None:
     if reset is not None and (reset.dtype != torch.bool or tuple(reset.shape) != tuple(x.shape[:2])):
         raise ValueError(f"reset must be a bool tensor of shape {tuple(x.shape[:2])} ([B, T]), got {reset.dtype} {tuple(reset.shape)}")
+
+
+class _StraightThrough(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: Tensor, value: Tensor) -> Tensor:
+        return value.view_as(value)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        return grad, None
+
+
+def straight_through(x: Tensor, value: Tensor) -> Tensor:
+    """``value`` in the forward pass, with the gradient of ``x`` (the identity): what a layer's
+    receiver reconstructs from its events, back-propagated as the exact input (slayer's rule)."""
+    return _StraightThrough.apply(x, value)
+
+
+def changes(x: Tensor, reset: Tensor | None = None) -> Tensor:
+    """The exact changes ``x[t] - x[t-1]`` of ``x [B, T, ...]`` from the zero state (``x[t]`` where
+    ``reset``)."""
+    return x - _previous(x, torch.zeros_like(x[:, 0]), reset)
 
 
 def _per_step(mask: Tensor, like: Tensor) -> Tensor:
@@ -173,6 +200,40 @@ class Delta(nn.Module):
             surrogate = torch.where(fired, -d * self.scale_grad * torch.exp(-(d.abs() - th_value) / self.tau_grad), torch.zeros_like(d))
             out = out + (th - th.detach()) * surrogate
         return out, {"ref": ref}
+
+
+    def reconstruct(self, x: Tensor, reset: Tensor | None = None, threshold: Tensor | float | None = None,
+                    events: bool = False) -> tuple[Tensor, Tensor | None]:
+        """What the receiver reconstructs from the events of ``x [B, T, ...]`` from the zero
+        state: ``x_hat [B, T, ...]`` (no gradient), and the events themselves if ``events``
+        (zero where nothing is sent; ``None`` otherwise). A fixed threshold only.
+
+        Since a synapse is linear, ``Sigma(W * events)`` is ``W * x_hat``: a network can run its
+        next synapse on ``x_hat`` over all steps at once instead of summing weighted events
+        (``ArmNet``'s sequence path). The final reference is ``x_hat[:, -1]``.
+        """
+        _check_sequence(x, 3, "Delta")
+        _check_reset(reset, x)
+        if self.learnable:
+            raise ValueError("Delta.reconstruct needs a fixed threshold (a learnt one takes its gradient through the events)")
+        th = self.threshold if threshold is None else threshold
+        th = th.detach() if isinstance(th, Tensor) else th
+        x = x.detach()
+        if not isinstance(th, Tensor) and float(th) == 0.0:
+            # Nothing is held back: the receiver has the input itself.
+            return x, (changes(x, reset) if events else None)
+        ref = torch.zeros_like(x[:, 0])
+        refs, sent = [], []
+        for t in range(x.shape[1]):
+            if reset is not None:
+                ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
+            d = x[:, t] - ref
+            fire = d.abs() >= th
+            ref = torch.where(fire, ref + d, ref)  # ref + event, as forward() sums them
+            refs.append(ref)
+            if events:
+                sent.append(torch.where(fire, d, torch.zeros_like(d)))
+        return torch.stack(refs, dim=1), (torch.stack(sent, dim=1) if events else None)
 
 
 class Sigma(nn.Module):
