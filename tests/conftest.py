@@ -58,7 +58,7 @@ _NOT_COMPARED = {"train_time_s", "eval_time_s", "scene"}
 
 def assert_matches_golden(name: str, result: dict) -> None:
     """``result`` (an eval.json) equals ``tests/golden/<name>.json``: counts and strings exactly,
-    floats to 1e-6 relative (another CPU's kernels may round the last bits differently)."""
+    floats to 1e-6 relative or absolute (another CPU's kernels may round the last bits differently)."""
     got = {k: v for k, v in json.loads(json.dumps(result)).items() if k not in _NOT_COMPARED}
     path = GOLDEN / f"{name}.json"
     if os.environ.get("ARMNET_RL_WRITE_GOLDEN") == "1":
@@ -73,7 +73,8 @@ def assert_matches_golden(name: str, result: dict) -> None:
 def _same(a, b) -> bool:
     if isinstance(a, float) or isinstance(b, float):
         return isinstance(a, (int, float)) and isinstance(b, (int, float)) and (
-            math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12) or (math.isnan(a) and math.isnan(b)))
+            # abs_tol: Q differences of float rounding (learner_gap's ~1e-7) are not results.
+            math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6) or (math.isnan(a) and math.isnan(b)))
     return a == b
 
 

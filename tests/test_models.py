@@ -122,6 +122,28 @@ def test_from_the_zero_state_all_steps_at_once_is_the_layer_by_layer_network(thr
         torch.testing.assert_close(a, b, atol=1e-4 * float(b.abs().max()), rtol=1e-4)
 
 
+@pytest.mark.parametrize("input_levels", [0.5, 0])
+def test_the_last_steps_gradient_alone_is_the_whole_backward_pass_of_the_last_step(input_levels):
+    """``grad_last_only``: the same Q at every step, and the gradient of a loss on the last
+    step's Q that the full backward pass gives."""
+    torch.manual_seed(0)
+    net = ArmNet("sigma_delta", threshold=0.5, input_threshold=input_levels / 255)
+    frames = torch.randint(0, 256, (8, 5, 3, 40, 40), dtype=torch.uint8)
+    reset = torch.zeros(8, 5, dtype=torch.bool)
+    reset[2, 3] = True
+    runs = []
+    for last_only in (False, True):
+        net.zero_grad()
+        q, state = net(frames, None, reset, grad_last_only=last_only)
+        (q[:, -1] * torch.arange(1.0, 5.0)).sin().sum().backward()
+        runs.append((q.detach(), state, [p.grad.clone() for p in net.parameters()]))
+    (q1, s1, g1), (q2, s2, g2) = runs
+    assert torch.equal(q1, q2) and all(torch.equal(s1[k], s2[k]) for k in s1)
+    assert all(float(g.abs().max()) > 0 for g in g1)  # every parameter gets a gradient
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(b, a, atol=1e-5 * float(a.abs().max()), rtol=1e-5)
+
+
 def test_with_a_threshold_every_layer_is_the_ann_on_reconstructions_within_the_threshold():
     """The bound, layer by layer: each delta's reconstruction ``*_ref`` is within ``threshold`` of
     what the ANN layer computes from the previous reconstruction, and Q is the output layer on

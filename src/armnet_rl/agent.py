@@ -186,7 +186,7 @@ class WindowQNet(TensorDictModuleBase):
         start = (window - context).clamp(min=0)
         is_init = torch.arange(window, device=frames.device) == start.unsqueeze(-1)  # [*B, W]
         moves = td.get(MOVES_KEY) if self.qnet.motion_compensation else None
-        q = self.qnet.q_sequence(frames, is_init, moves)
+        q = self.qnet.q_sequence(frames, is_init, moves, grad_last_only=True)
         td.set("action_value", q[..., -1, :])
         return td
 

@@ -48,6 +48,15 @@ SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
 INPUT_SCALE = 255.0
 
 
+def _synapse(layer, x: Tensor, weight: Tensor) -> Tensor:
+    """A synapse block's linear map, without bias, on ``[B, T, ...]`` or one step ``[B, ...]``."""
+    if isinstance(layer, Conv):
+        if x.ndim == 5:
+            return F.conv2d(x.flatten(0, 1), weight, None, layer.synapse.stride).unflatten(0, x.shape[:2])
+        return F.conv2d(x, weight, None, layer.synapse.stride)
+    return F.linear(x, weight)
+
+
 class ArmNet(nn.Module):
     """The paper's ArmNet, as an ANN (``kind="ann"``) or a sigma-delta network (``"sigma_delta"``).
 
@@ -97,6 +106,9 @@ class ArmNet(nn.Module):
     - ``moves``: with ``motion_compensation``, int ``[B, T]``: the camera's move just before each
       frame (0 up, 1 down, 2 left, 3 right; ``NO_MOVE`` = -1 for none); ``None``: no moves.
     - ``cost``: an ``EventCost`` that sums the events' L1 cost (with gradient) for a sparsity loss.
+    - ``grad_last_only``: only the last step's Q will be back-propagated (the earlier steps'
+      values carry no gradient): from the zero state, the backward pass then runs on the last
+      step alone, a ``T``-th of the work, with the same gradient.
     """
 
     def __init__(
@@ -319,6 +331,7 @@ class ArmNet(nn.Module):
         moves: Tensor | None = None,
         counter: ActivityCounter | None = None,
         cost: EventCost | None = None,
+        grad_last_only: bool = False,
     ) -> tuple[Tensor, State]:
         x = self._frames(frames)
         if cost is not None:
@@ -356,7 +369,8 @@ class ArmNet(nn.Module):
                                              params, cost)
         layer_reset = None if reset is None or T == 1 else reset
         if state is None and not self.layers["input"].delta.learnable:
-            return self._forward_reconstructed(x, layer_reset, counter, first if counter is not None else None, params, cost)
+            return self._forward_reconstructed(x, layer_reset, counter, first if counter is not None else None, params, cost,
+                                               grad_last_only)
         new_state: State = {}
         for name, layer in self.layers.items():
             if counter is not None:
@@ -368,7 +382,7 @@ class ArmNet(nn.Module):
             new_state.update({f"{name}_{p}": v for p, v in out_state.items()})
         return x, new_state
 
-    def _forward_reconstructed(self, x, reset, counter, first, params, cost) -> tuple[Tensor, State]:
+    def _forward_reconstructed(self, x, reset, counter, first, params, cost, grad_last_only=False) -> tuple[Tensor, State]:
         """From the zero state, each layer on all ``T`` steps at once (fixed thresholds).
 
         Each synapse runs on its sender's reconstruction ``x_hat``, which equals the running sum
@@ -376,38 +390,51 @@ class ArmNet(nn.Module):
         over time and only the delta encoders step through ``T``. ``x_hat`` carries the input's
         gradient (straight-through, as the events do in :meth:`forward`'s layer-by-layer path).
         The state it returns is the one that path returns: sums without bias, and references.
+
+        ``grad_last_only``: the caller needs the gradient of the last step's Q alone (a fixed-mode
+        decision, a learner's window). The straight-through gradient of step t reaches step t
+        of every layer and no other, so the steps are computed without autograd and the last one
+        again with it, on ``B`` frames: the backward pass does a ``T``-th of the work, exactly.
         """
         B, T = x.shape[:2]
+        split = grad_last_only and T > 1 and cost is None and torch.is_grad_enabled()
         want_events = counter is not None or cost is not None
         new: State = {}
-        received = events = None  # what the next synapse receives: x_hat (with gradient), events
+        received = events = last = None  # the next synapse's input: x_hat [B, T, ...], events, last step with gradient
         for name, layer in self.layers.items():
             if isinstance(layer, Flatten):
-                received = received.flatten(2)
+                received, last = received.flatten(2), None if last is None else last.flatten(1)
                 events = None if events is None else events.flatten(2)
                 continue
             given = params.get(name, {})
             if isinstance(layer, Input):
-                h, delta = x, layer.delta
+                h, h_last, delta = x, None, layer.delta  # the frames carry no gradient
             else:
                 if counter is not None:
                     layer.count(events, first, counter, name)
                 if cost is not None:
                     cost.add(events, layer.fan_out(events.shape[2:], events.device))
                 w, b = layer._params(given.get("weight"), given.get("bias"))
-                if isinstance(layer, Conv):
-                    z = F.conv2d(received.flatten(0, 1), w, None, layer.synapse.stride).unflatten(0, (B, T))
-                    z_bias = b.view(-1, 1, 1)
-                else:
-                    z, z_bias = F.linear(received, w), b
+                z_bias = b.view(-1, 1, 1) if isinstance(layer, Conv) else b
+                with torch.set_grad_enabled(torch.is_grad_enabled() and not split):
+                    z = _synapse(layer, received, w)
+                z_last = _synapse(layer, last, w) + z_bias if split else None
                 new[f"{name}_sigma"] = z[:, -1].detach()
                 if isinstance(layer, Output):
-                    return z + z_bias, new
+                    q = z + z_bias
+                    if split:  # the values of the steps, the gradient of the last one's
+                        q = torch.cat([q[:, :-1], straight_through(z_last, q[:, -1]).unsqueeze(1)], dim=1)
+                    return q, new
                 h = layer.neuron.activation(z + z_bias)
+                h_last = layer.neuron.activation(z_last) if split else None
                 delta = layer.neuron.delta
             x_hat, sent = delta.reconstruct(h, reset, given.get("threshold"), events=want_events)
             new[f"{name}_ref"] = x_hat[:, -1]
-            received = straight_through(h, x_hat)
+            if split:
+                received = x_hat
+                last = x_hat[:, -1] if h_last is None else straight_through(h_last, x_hat[:, -1])
+            else:
+                received = straight_through(h, x_hat)
             if cost is not None:  # the events with the exact changes' gradient, for the sparsity loss
                 exact = changes(h, reset)
                 sent = sent + (exact - exact.detach())

@@ -173,7 +173,8 @@ class FrameQNet(_ArmQNet):
             obs = self._observation(td, 3).unsqueeze(-4)
         frames = obs.reshape(-1, *obs.shape[-4:])
         moves = self._moves(td, MOVES_KEY, frames.shape[:2])
-        q, _ = self.net(frames, moves=moves, counter=self.counter, cost=self.cost)
+        # A decision is the last step's Q: only its gradient is needed.
+        q, _ = self.net(frames, moves=moves, counter=self.counter, cost=self.cost, grad_last_only=True)
         if self.counter is not None:
             self.counter.add_decisions(frames.shape[0])
         td.set(self.action_value_key, q[:, -1].reshape(*td.batch_size, -1))
@@ -280,9 +281,11 @@ class SigmaDeltaQNet(_ArmQNet):
         td.set(self.action_value_key, q)
         return td
 
-    def q_sequence(self, observation: Tensor, is_init: Tensor, moves: Tensor | None = None) -> Tensor:
+    def q_sequence(self, observation: Tensor, is_init: Tensor, moves: Tensor | None = None,
+                   grad_last_only: bool = False) -> Tensor:
         """Tensor-level sequence mode: ``[*B, T, C, H, W]``, ``[*B, T(, 1)]`` and, with motion
-        compensation, the moves ``[*B, T]`` -> ``[*B, T, n_actions]``."""
+        compensation, the moves ``[*B, T]`` -> ``[*B, T, n_actions]``. ``grad_last_only``: only
+        the last step's Q will be back-propagated (``ArmNet.forward``)."""
         batch_t = observation.shape[:-3]
         T = batch_t[-1]
         frames = observation.reshape(-1, T, *observation.shape[-3:])
@@ -291,7 +294,7 @@ class SigmaDeltaQNet(_ArmQNet):
             moves = moves.reshape(frames.shape[0], T).to(torch.int64)
         elif self.motion_compensation:
             moves = torch.full((frames.shape[0], T), NO_MOVE, dtype=torch.int64, device=frames.device)
-        q, _ = self.net(frames, None, reset, moves=moves, counter=self.counter, cost=self.cost)
+        q, _ = self.net(frames, None, reset, moves=moves, counter=self.counter, cost=self.cost, grad_last_only=grad_last_only)
         if self.counter is not None:
             self.counter.add_decisions(frames.shape[0] * T)
         return q.reshape(*batch_t, -1)
