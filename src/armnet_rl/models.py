@@ -397,7 +397,9 @@ class ArmNet(nn.Module):
         again with it, on ``B`` frames: the backward pass does a ``T``-th of the work, exactly.
         """
         B, T = x.shape[:2]
-        split = grad_last_only and T > 1 and cost is None and torch.is_grad_enabled()
+        # Not in a pass whose weights take no gradient (a DQN loss's target pass).
+        split = grad_last_only and T > 1 and cost is None and torch.is_grad_enabled() and \
+            self.layers["conv1"].synapse.weight.requires_grad
         want_events = counter is not None or cost is not None
         new: State = {}
         received = events = last = None  # the next synapse's input: x_hat [B, T, ...], events, last step with gradient

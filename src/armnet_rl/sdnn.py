@@ -222,18 +222,19 @@ class Delta(nn.Module):
         if not isinstance(th, Tensor) and float(th) == 0.0:
             # Nothing is held back: the receiver has the input itself.
             return x, (changes(x, reset) if events else None)
+        x_hat = torch.empty_like(x)
+        sent = torch.zeros_like(x) if events else None
         ref = torch.zeros_like(x[:, 0])
-        refs, sent = [], []
         for t in range(x.shape[1]):
             if reset is not None:
                 ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
             d = x[:, t] - ref
             fire = d.abs() >= th
-            ref = torch.where(fire, ref + d, ref)  # ref + event, as forward() sums them
-            refs.append(ref)
+            # ref + event, as forward() sums them (grey levels tie at the threshold: the same rounding matters)
+            ref = torch.where(fire, ref + d, ref, out=x_hat[:, t])
             if events:
-                sent.append(torch.where(fire, d, torch.zeros_like(d)))
-        return torch.stack(refs, dim=1), (torch.stack(sent, dim=1) if events else None)
+                torch.where(fire, d, sent[:, t], out=sent[:, t])
+        return x_hat, sent
 
 
 class Sigma(nn.Module):
