@@ -7,6 +7,12 @@ random warm-up, and reports:
   frames_per_s      collected frames per second of the whole loop (updates included)
   network_share     time in ArmNet's forward (acting and loss) and backward / loop time
   rest_share        1 - network_share: collection, buffer, bookkeeping (target: <= 0.30)
+
+Combinations: ``ann`` and ``sigma_delta`` in ``fixed`` and ``variable`` (the paper's modes, the
+defaults otherwise), and ``sigma_delta/robot``: the state carried through the episode with the
+stored-state learner, motion compensation, learnt thresholds and the synops loss 0.5 (issue
+#16's chosen point, ``+experiment=robot_far model.motion_compensation=true
+loss.synops_weight=0.5 model.learnable_threshold=true``).
 """
 from __future__ import annotations
 
@@ -36,6 +42,10 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
 
     torch.set_num_threads(threads)
     cfg = OmegaConf.structured(Config)
+    if seq == "robot":  # issue #16's chosen point: the state carried, the stored-state learner
+        seq = "variable"
+        cfg.seq.max_len, cfg.seq.learner, cfg.seq.window = None, "stored", 8
+        cfg.model.motion_compensation, cfg.model.learnable_threshold, cfg.loss.synops_weight = True, True, 0.5
     cfg.model.kind, cfg.seq.mode = model, seq
     if num_envs:
         cfg.env.num_envs = num_envs
@@ -69,7 +79,7 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
             "frames": done, "updates_per_frame": n_updates / cfg.collector.frames_per_batch}
 
 
-COMBOS = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")]
+COMBOS = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")] + [("sigma_delta", "robot")]
 OPTIONS = {
     "frames": Option(1600, "frames timed per combination", minimum=1),
     "threads": Option(torch.get_num_threads(), "torch threads", minimum=1),
