@@ -614,10 +614,13 @@ class _Synapse(Block):
         active = x.detach() != 0
         in_shape = tuple(x.shape[2:])
         fan_out = self.fan_out(in_shape, x.device)
-        events = active.flatten(2).sum(-1)
         if active.ndim == 5:  # conv: the fan-out depends on the position, not the channel
-            exact = (active.sum(2) * fan_out).flatten(2).sum(-1)
+            # Summed as floats (a bool sum is 3x slower); the counts are small integers, exact.
+            per_position = active.sum(2, dtype=torch.float32)
+            events = per_position.flatten(2).sum(-1).to(torch.int64)
+            exact = (per_position * fan_out).flatten(2).sum(-1)
         else:
+            events = active.flatten(2).sum(-1)
             exact = events * fan_out.reshape(())
         counter.add(
             name,
