@@ -180,8 +180,9 @@ class FrameStore:
 
 
 def _zero_rows(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """``x [R, ...]`` with the rows where ``rows [R]`` is True set to zero."""
-    return x.masked_fill(rows.view(-1, *[1] * (x.ndim - 1)), 0)
+    """``x [R, ...]`` with the rows where ``rows [R]`` is True set to zero, in place (``x`` is a
+    gathered copy)."""
+    return x.masked_fill_(rows.view(-1, *[1] * (x.ndim - 1)), 0)
 
 
 class StackFrames(Transform):

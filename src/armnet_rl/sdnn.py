@@ -441,18 +441,21 @@ def shift_frames(x: Tensor, moves: Tensor, shift: int) -> Tensor:
     if shift == 0 or not bool((moves >= 0).any()):
         return x
     s = shift
-    out = x
-    H, W = x.shape[-2:]
+    out = x.clone()
+    # Per move, only the samples that made it: each sample is copied once, not once per move.
     for move, dim, step in ((0, -2, s), (1, -2, -s), (2, -1, s), (3, -1, -s)):
-        sel = moves == move
-        if not bool(sel.any()):
+        rows = (moves == move).nonzero().squeeze(1)
+        if rows.numel() == 0:
             continue
-        moved = torch.roll(x, step, dims=dim)
-        size = H if dim == -2 else W
-        edge = torch.arange(size, device=x.device)
-        revealed = edge < step if step > 0 else edge >= size + step
-        moved = moved.masked_fill(revealed.view(-1, 1) if dim == -2 else revealed, 0.0)
-        out = torch.where(sel.view(-1, 1, 1, 1), moved, out)
+        src = x.index_select(0, rows)
+        moved = torch.zeros_like(src)
+        size = src.shape[dim]
+        # out[..., i] = x[..., i - step] where that exists; the revealed strip stays zero.
+        if step > 0:
+            moved.narrow(dim, step, size - step).copy_(src.narrow(dim, 0, size - step))
+        else:
+            moved.narrow(dim, 0, size + step).copy_(src.narrow(dim, -step, size + step))
+        out.index_copy_(0, rows, moved)
     return out
 
 
