@@ -357,7 +357,8 @@ class ArmNet(nn.Module):
             # A reset at the first step is the zero state: fold it into the state, so that a
             # one-step call (acting) needs no reset inside the layers.
             keep = ~reset[:, 0]
-            state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
+            if not bool(keep.all()):  # (a multiply of every state tensor otherwise)
+                state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
         params = self.quantized_parameters() if self.quantize_weights else {}
         if self.quantize_weights:  # the delta encoders' thresholds on the file's grid too
             for name, th in self.quantized_thresholds().items():
@@ -451,7 +452,7 @@ class ArmNet(nn.Module):
         qs = []
         for t in range(T):
             move = moves[:, t]
-            if reset is not None:
+            if reset is not None and bool(reset[:, t].any()):
                 keep = ~reset[:, t]
                 state = {k: v * keep.view(B, *([1] * (v.ndim - 1))) for k, v in state.items()}
                 move = torch.where(reset[:, t], torch.full_like(move, NO_MOVE), move)
