@@ -118,6 +118,10 @@ def test_from_the_zero_state_all_steps_at_once_is_the_layer_by_layer_network(thr
         torch.testing.assert_close(s1[name], s2[name], atol=1e-5, rtol=1e-5)
     # Every layer's events and synops (a given state marks no first frame, so only the totals compare).
     assert c1["per_decision"] == c2["per_decision"] and c1["per_decision"]["total"]["synops_exact"] > 0 and e1 == e2
+    counter = ActivityCounter()  # counting alone (an evaluation): only where the events were sent
+    with torch.no_grad():
+        net(frames, None, reset, counter=counter)
+    assert counter.summary()["per_decision"] == c1["per_decision"]
     for a, b in zip(g1, g2):
         torch.testing.assert_close(a, b, atol=1e-4 * float(b.abs().max()), rtol=1e-4)
 
