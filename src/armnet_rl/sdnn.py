@@ -171,8 +171,9 @@ class Delta(nn.Module):
         _check_sequence(x, 3, "Delta")
         _check_reset(reset, x)
         ref = torch.zeros_like(x[:, 0]) if state is None else state["ref"].detach().to(x.dtype)
+        one_step = x.shape[1] == 1 and reset is None  # acting, and the stored-state learner
         # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
-        exact = x - _previous(x, ref, reset)
+        exact = x - ref.unsqueeze(1) if one_step else x - _previous(x, ref, reset)
         if threshold is None:
             threshold = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
         if not self.learnable and float(threshold) == 0.0:
@@ -181,20 +182,25 @@ class Delta(nn.Module):
 
         th = threshold
         th_value = th.detach() if isinstance(th, Tensor) else th
-        x_in = x.detach()
-        events, deltas = [], []
-        for t in range(x.shape[1]):
-            if reset is not None:
-                ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
-            d = x_in[:, t] - ref
-            e = torch.where(d.abs() >= th_value, d, torch.zeros_like(d))
-            ref = ref + e
-            events.append(e)
-            deltas.append(d)
-        sent = torch.stack(events, dim=1)
+        if one_step:  # the loop's one step without its copies: d is the exact change
+            d = exact.detach()
+            sent = torch.where(d.abs() >= th_value, d, 0.0)
+            ref = ref + sent[:, 0]
+        else:
+            x_in = x.detach()
+            events, deltas = [], []
+            for t in range(x.shape[1]):
+                if reset is not None:
+                    ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
+                d = x_in[:, t] - ref
+                e = torch.where(d.abs() >= th_value, d, 0.0)
+                ref = ref + e
+                events.append(e)
+                deltas.append(d)
+            sent = torch.stack(events, dim=1)
+            d = torch.stack(deltas, dim=1)
         out = sent + (exact - exact.detach())
         if self.learnable:
-            d = torch.stack(deltas, dim=1)
             fired = sent != 0
             # d(d * H(|d| - th)) / d th = -d * dirac(|d| - th); the surrogate replaces the dirac.
             surrogate = torch.where(fired, -d * self.scale_grad * torch.exp(-(d.abs() - th_value) / self.tau_grad), torch.zeros_like(d))
