@@ -171,9 +171,8 @@ class Delta(nn.Module):
         _check_sequence(x, 3, "Delta")
         _check_reset(reset, x)
         ref = torch.zeros_like(x[:, 0]) if state is None else state["ref"].detach().to(x.dtype)
-        one_step = x.shape[1] == 1 and reset is None  # acting, and the stored-state learner
         # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
-        exact = x - ref.unsqueeze(1) if one_step else x - _previous(x, ref, reset)
+        exact = x - _previous(x, ref, reset)
         if threshold is None:
             threshold = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
         if not self.learnable and float(threshold) == 0.0:
@@ -182,23 +181,8 @@ class Delta(nn.Module):
 
         th = threshold
         th_value = th.detach() if isinstance(th, Tensor) else th
-        if one_step:  # the loop's one step without its copies: d is the exact change
-            d = exact.detach()
-            sent = torch.where(d.abs() >= th_value, d, 0.0)
-            ref = ref + sent[:, 0]
-        else:
-            x_in = x.detach()
-            events, deltas = [], []
-            for t in range(x.shape[1]):
-                if reset is not None:
-                    ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
-                d = x_in[:, t] - ref
-                e = torch.where(d.abs() >= th_value, d, 0.0)
-                ref = ref + e
-                events.append(e)
-                deltas.append(d)
-            sent = torch.stack(events, dim=1)
-            d = torch.stack(deltas, dim=1)
+        x_hat, sent, d = _encode(x.detach(), ref, reset, th_value, deltas=self.learnable)
+        ref = x_hat[:, -1]
         out = sent + (exact - exact.detach())
         if self.learnable:
             fired = sent != 0
@@ -228,19 +212,28 @@ class Delta(nn.Module):
         if not isinstance(th, Tensor) and float(th) == 0.0:
             # Nothing is held back: the receiver has the input itself.
             return x, (changes(x, reset) if events else None)
-        x_hat = torch.empty_like(x)
-        sent = torch.zeros_like(x) if events else None
-        ref = torch.zeros_like(x[:, 0])
-        for t in range(x.shape[1]):
-            if reset is not None:
-                ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
-            d = x[:, t] - ref
-            fire = d.abs() >= th
-            # ref + event, as forward() sums them (grey levels tie at the threshold: the same rounding matters)
-            ref = torch.where(fire, ref + d, ref, out=x_hat[:, t])
-            if events:
-                torch.where(fire, d, sent[:, t], out=sent[:, t])
+        x_hat, sent, _ = _encode(x, torch.zeros_like(x[:, 0]), reset, th, events=events)
         return x_hat, sent
+
+
+def _encode(x: Tensor, ref: Tensor, reset: Tensor | None, th, events: bool = True,
+            deltas: bool = False) -> tuple[Tensor, Tensor | None, Tensor | None]:
+    """The delta encoder's loop over the steps of ``x [B, T, ...]`` (no gradient) from the
+    reference ``ref [B, ...]``: the reconstruction after each step ``x_hat [B, T, ...]``, the events
+    sent (if ``events``) and the differences ``x[t] - x_hat[t-1]`` (if ``deltas``)."""
+    x_hat = torch.empty_like(x)
+    sent = torch.zeros_like(x) if events else None
+    diffs = torch.empty_like(x) if deltas else None
+    for t in range(x.shape[1]):
+        if reset is not None:
+            ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
+        d = torch.sub(x[:, t], ref, out=diffs[:, t]) if deltas else x[:, t] - ref
+        fire = d.abs() >= th
+        # ref + event (grey levels tie at the threshold: the same rounding matters)
+        ref = torch.where(fire, ref + d, ref, out=x_hat[:, t])
+        if events:
+            torch.where(fire, d, sent[:, t], out=sent[:, t])
+    return x_hat, sent, diffs
 
 
 class Sigma(nn.Module):
