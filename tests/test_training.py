@@ -74,7 +74,8 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
 
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
-@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap"),
+# The second also carries the weights' moving average (eval.ema_decay) across the resume.
+@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap", "eval.ema_decay=0.9"),
                                   ("seq=robot", "seq.learner=stored", "model.motion_compensation=true")],
                          ids=["variable", "fixed-memmap", "stored"])
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mode):
@@ -88,12 +89,52 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mod
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
+    a, b = (torch.load(tmp_path / d / "checkpoints" / "last.pt", weights_only=False)["average"] for d in ("full", "cut"))
+    assert (a is None) == (b is None) == ("eval.ema_decay=0.9" not in mode)
+    assert a is None or all(torch.equal(a[k], b[k]) for k in a)
     # The metrics of the resumed run are those of the full run, row for row (the clocks aside).
     def table(p):
         lines = [l.split(",") for l in (p / "metrics.csv").read_text().splitlines()]
         clocks = {lines[0].index("time_s"), lines[0].index("train_s")}
         return [",".join(c for i, c in enumerate(l) if i not in clocks) for l in lines]
     assert table(tmp_path / "full") == table(tmp_path / "cut")
+
+
+def test_the_moving_average_follows_each_update_and_is_what_evaluations_use(tmp_path, photo):
+    """eval.ema_decay: after each optimisation step avg = d x avg + (1 - d) x w (the first step
+    copies); evaluation_weights() swaps it in and gives the network its own weights back."""
+    from armnet_rl.training import build, collect
+
+    d = 0.75
+    cfg = make_cfg("model=sigma_delta", "seq=fixed", f"eval.ema_decay={d}", *SMALL, *photo)
+    p = build(cfg, tmp_path)
+    it = iter(p.collector)
+    p.agent.store(collect(p, it, 0))
+    avg = None
+    for _ in range(3):
+        p.agent.update(measure=False)
+        w = {k: v.detach().clone() for k, v in p.qnet.net.state_dict().items()}
+        avg = w if avg is None else {k: d * avg[k] + (1 - d) * w[k] for k in w}
+    p.collector.shutdown()
+    got = p.agent.average.module.state_dict()
+    assert all(torch.allclose(got[k], avg[k], atol=1e-7) for k in avg)
+    assert not all(torch.equal(avg[k], w[k]) for k in w)  # the average is not the last weights
+    with p.agent.evaluation_weights():
+        assert all(torch.equal(v, got[k]) for k, v in p.qnet.net.state_dict().items())
+    assert all(torch.equal(v, w[k]) for k, v in p.qnet.net.state_dict().items())
+
+
+def test_a_run_with_a_moving_average_reports_on_it_and_evaluate_loads_the_same(tmp_path, photo):
+    from armnet_rl.reevaluate import reevaluate
+
+    cfg = make_cfg("model=ann", "seq=fixed", "train.frames=320", "eval.ema_decay=0.9", "eval.select_best=false",
+                   *SMALL, *photo)
+    ev = run_cfg(cfg, tmp_path)
+    assert ev["selected"]["rule"] == "last, moving average" and ev["selected"]["ema_decay"] == 0.9
+    again = reevaluate([f"run={tmp_path}"])
+    assert again["selected"]["rule"] == "last, moving average"
+    for key in ("success_rate", "mean_error_cm", "mean_steps"):
+        assert again[key] == ev[key], key
 
 
 def test_variable_mode_targets_use_the_state_the_policy_had(photo):

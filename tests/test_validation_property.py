@@ -47,7 +47,7 @@ def test_random_annotations_load_or_raise_value_error(image, tmp_path_factory, d
 FIELDS = ["env.num_envs", "env.obs_size", "seq.frames", "seq.max_len", "collector.frames_per_batch",
           "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
           "train.frames", "optim.lr", "loss.gamma", "model.threshold", "exploration.eps_end",
-          "env.step_cm", "eval.starts", "env.scenario", "model.kind", "seq.mode", "logger", "device"]
+          "env.step_cm", "eval.starts", "eval.ema_decay", "env.scenario", "model.kind", "seq.mode", "logger", "device"]
 
 
 @settings(max_examples=300, deadline=None)

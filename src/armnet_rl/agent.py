@@ -56,6 +56,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.envs import Compose
 from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
 
 from .envs import make_env
@@ -358,6 +359,15 @@ def make_optimizer(cfg, loss) -> torch.optim.Optimizer:
     return torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
 
 
+def make_weight_average(cfg, qnet) -> AveragedModel | None:
+    """The moving average of the network's weights that evaluations use (``eval.ema_decay > 0``),
+    torch's ``AveragedModel`` with an EMA rule: ``avg = decay x avg + (1 - decay) x w`` after each
+    optimisation step; None when off."""
+    if not cfg.eval.ema_decay:
+        return None
+    return AveragedModel(qnet.net, multi_avg_fn=get_ema_multi_avg_fn(cfg.eval.ema_decay), use_buffers=True)
+
+
 # ---------------------------------------------------------------------- the learner
 @dataclass
 class Agent:
@@ -373,6 +383,21 @@ class Agent:
     exclude: tuple = ()  # keys of a collector batch that the buffer does not keep (buffer_exclude_keys)
     updates: int = 0
     states: FrameStore | None = None  # the stored-state learner's state ring (make_state_store)
+    average: AveragedModel | None = None  # the weights' moving average for evaluation (make_weight_average)
+
+    @contextlib.contextmanager
+    def evaluation_weights(self):
+        """Within the block ``qnet`` holds the weights an evaluation uses: the moving average
+        (``eval.ema_decay``) if there is one, else its own; its own come back afterwards."""
+        if self.average is None:
+            yield
+            return
+        own = {k: v.clone() for k, v in self.qnet.net.state_dict().items()}
+        self.qnet.net.load_state_dict(self.average.module.state_dict())
+        try:
+            yield
+        finally:
+            self.qnet.net.load_state_dict(own)
 
     def rings(self) -> list[FrameStore]:
         return [self.frames] + ([self.states] if self.states is not None else [])
@@ -444,6 +469,8 @@ class Agent:
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.cfg.optim.max_grad_norm)
         self.optim.step()
+        if self.average is not None:
+            self.average.update_parameters(self.qnet.net)
         self.target.step()
         self.buffer.update_tensordict_priority(batch)
         self.updates += 1

@@ -32,7 +32,8 @@ from torchrl.data.replay_buffers.checkpointers import StorageCheckpointerBase
 from .errors import RunError
 from .files import atomic_dir, save_torch, write_json
 
-__all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "load_checkpoint", "restore"]
+__all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "load_checkpoint", "restore",
+           "last_weights"]
 
 CHECKPOINT_VERSION = 1
 ROWS_DIR = "buffer-rows"  # under checkpoints/: the replay buffer's row segments
@@ -147,6 +148,8 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
         "best": p.best,
+        # eval.ema_decay: the weights' moving average, AveragedModel's state ("module.*", "n_averaged").
+        "average": p.agent.average.state_dict() if p.agent.average is not None else None,
     }
     if p.cfg.train.checkpoint_buffer:
         name = f"buffer-{frames}"
@@ -167,6 +170,15 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
         for _, rows, _ in buffers:
             rows.remove_unlisted()
     return ckdir / "last.pt"
+
+
+def last_weights(payload: dict) -> dict:
+    """The weights a run's last checkpoint reports on: the moving average with ``eval.ema_decay``
+    (the final evaluation's "last, moving average"), else the network's own."""
+    avg = payload.get("average")
+    if avg is None:
+        return payload["model"]
+    return {k.removeprefix("module."): v for k, v in avg.items() if k.startswith("module.")}
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -215,6 +227,11 @@ def restore(p, payload: dict, run_dir: Path) -> int:
         if p.agent.states is not None:
             p.agent.states.load_state_dict(payload["states_state"])
     p.best = payload.get("best")
+    if p.agent.average is not None:
+        if payload.get("average") is None:
+            raise RunError("cannot resume with eval.ema_decay > 0: the checkpoint has no moving average of the weights "
+                           "(it was written without it); start a new run instead")
+        p.agent.average.load_state_dict(payload["average"])
     r = payload["rng"]
     torch.set_rng_state(r["torch"])
     np.random.set_state(r["numpy"])

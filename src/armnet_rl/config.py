@@ -194,6 +194,10 @@ class EvalConfig:
     every_frames: int = 10_000  # periodic evaluation period (0: only at the end)
     periodic_starts: int = 256  # random starts (a fixed validation set, not grid points) of each periodic evaluation
     select_best: bool = True  # the final evaluation uses the weights that did best on the validation set
+    # > 0: every evaluation (periodic, final, and so best.pt) uses an exponential moving average of
+    # the weights, updated after each optimisation step with this decay (0.999: about the last
+    # 1000 steps); 0: the weights themselves. The learner and the acting policy keep the weights.
+    ema_decay: float = 0.0
     batch: int = 1024  # starts evaluated together
     augment: Augment = Augment.none  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
@@ -348,6 +352,8 @@ def validate(cfg: DictConfig | Config) -> None:
         _positive(v, "eval.views_cm[...]")
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
+    if not (isinstance(c.eval.ema_decay, (int, float)) and 0 <= c.eval.ema_decay < 1):
+        raise ConfigError(f"eval.ema_decay={c.eval.ema_decay!r} is not valid: expected a number in [0, 1)")
     if not 0 < c.loss.gamma <= 1:
         raise ConfigError(f"loss.gamma={c.loss.gamma!r} is not valid: expected a number in (0, 1]")
     for name in ("eps_start", "eps_end"):

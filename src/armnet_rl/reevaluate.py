@@ -7,7 +7,7 @@ import torch
 from omegaconf import OmegaConf
 
 from . import agent as A
-from .checkpoints import load_checkpoint
+from .checkpoints import last_weights, load_checkpoint
 from .cli import _one_line
 from .config import Config, validate
 from .task import grid_starts
@@ -55,7 +55,8 @@ def trained_weights(run: Path, cfg, payload: dict, with_info: bool = False):
         weights = data["model"]
         info = {k: v for k, v in data.items() if k not in ("model", "model_kind")}
     else:
-        weights, info = payload["model"], {"frames": int(payload["frames"]), "rule": "last"}
+        rule = "last" if payload.get("average") is None else "last, moving average"
+        weights, info = last_weights(payload), {"frames": int(payload["frames"]), "rule": rule}
     return (weights, info) if with_info else weights
 
 

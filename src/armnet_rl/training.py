@@ -75,7 +75,8 @@ def build(cfg, run_dir: Path) -> Parts:
     optim = A.make_optimizer(cfg, loss)
     frames, states = A.make_frame_store(cfg, run_dir), A.make_state_store(cfg, run_dir)
     buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
-    agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states)
+    agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states,
+                    average=A.make_weight_average(cfg, qnet))
     return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
 
 
@@ -179,11 +180,12 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                 if cfg.eval.every_frames and frames >= next_eval:
                     next_eval = _next_multiple(frames, cfg.eval.every_frames)
                     t_eval = time.perf_counter()
-                    res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                    with p.agent.evaluation_weights():
+                        res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                        keep_if_best(p, res, frames)
                     validation_s += time.perf_counter() - t_eval
                     row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
                                event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
-                    keep_if_best(p, res, frames)
                     last = res
                     log.info(f"frame {frames}: {res['success_rate']:.1%} of {res['n_starts']} validation starts centred, "
                              f"mean error {res['mean_error_cm']:.2f} cm")
@@ -221,7 +223,8 @@ def validation_starts(p: Parts, cfg) -> np.ndarray:
 
 
 def keep_if_best(p: Parts, res: dict, frames: int) -> None:
-    """Remember the weights if they beat the best validation result (success, then error)."""
+    """Remember the weights (those evaluated: the moving average with ``eval.ema_decay``) if
+    they beat the best validation result (success, then error)."""
     score = (res["success_rate"], -res["mean_error_cm"])
     if p.best is None or score > (p.best["success_rate"], -p.best["mean_error_cm"]):
         p.best = {"frames": frames, "success_rate": res["success_rate"], "mean_error_cm": res["mean_error_cm"],
@@ -237,9 +240,14 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     scenario = A.run_scenario(cfg)
     starts = select_starts(grid_starts(p.scene, scenario), cfg.eval.starts)
     selected = {"frames": int(frames), "rule": "last"}
+    if p.agent.average is not None:
+        # The last weights' moving average is what "last" means then (last.pt holds it too).
+        p.qnet.net.load_state_dict(p.agent.average.module.state_dict())
+        selected["rule"] = "last, moving average"
+        selected["ema_decay"] = float(cfg.eval.ema_decay)
     if cfg.eval.select_best and p.best is not None:
         p.qnet.net.load_state_dict(p.best["model"])
-        selected = {"frames": int(p.best["frames"]), "rule": "best on validation starts",
+        selected = {**selected, "frames": int(p.best["frames"]), "rule": "best on validation starts",
                     "validation_success_rate": p.best["success_rate"],
                     "validation_mean_error_cm": p.best["mean_error_cm"]}
         save_torch({"model": p.best["model"], **selected, "model_kind": str(cfg.model.kind)},
