@@ -135,6 +135,10 @@ def test_a_run_with_a_moving_average_reports_on_it_and_evaluate_loads_the_same(t
     assert again["selected"]["rule"] == "last, moving average"
     for key in ("success_rate", "mean_error_cm", "mean_steps"):
         assert again[key] == ev[key], key
+    # eval.ema_decay=0: the network's own last weights, which play differently.
+    own = reevaluate([f"run={tmp_path}", "eval.ema_decay=0"])
+    assert own["selected"]["rule"] == "last"
+    assert (own["mean_error_cm"], own["mean_steps"]) != (ev["mean_error_cm"], ev["mean_steps"])
 
 
 def test_variable_mode_targets_use_the_state_the_policy_had(photo):

@@ -172,11 +172,12 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
     return ckdir / "last.pt"
 
 
-def last_weights(payload: dict) -> dict:
-    """The weights a run's last checkpoint reports on: the moving average with ``eval.ema_decay``
-    (the final evaluation's "last, moving average"), else the network's own."""
+def last_weights(payload: dict, averaged: bool = True) -> dict:
+    """The weights of a run's last checkpoint: their moving average if the run kept one
+    (``eval.ema_decay``, the final evaluation's "last, moving average") and ``averaged``, else
+    the network's own."""
     avg = payload.get("average")
-    if avg is None:
+    if avg is None or not averaged:
         return payload["model"]
     return {k.removeprefix("module."): v for k, v in avg.items() if k.startswith("module.")}
 

@@ -55,8 +55,10 @@ def trained_weights(run: Path, cfg, payload: dict, with_info: bool = False):
         weights = data["model"]
         info = {k: v for k, v in data.items() if k not in ("model", "model_kind")}
     else:
-        rule = "last" if payload.get("average") is None else "last, moving average"
-        weights, info = last_weights(payload), {"frames": int(payload["frames"]), "rule": rule}
+        # eval.ema_decay=0 on the command line asks for the network's own weights.
+        averaged = payload.get("average") is not None and cfg.eval.ema_decay > 0
+        rule = "last, moving average" if averaged else "last"
+        weights, info = last_weights(payload, averaged), {"frames": int(payload["frames"]), "rule": rule}
     return (weights, info) if with_info else weights
 
 
