@@ -104,6 +104,13 @@ SUITES: dict[str, list[Row]] = {
         Row("close_robot_mc_stored_l1", "robot_close",
             "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
             overrides=_STORED_MC + _L1, seeds=(0, 1, 2)),
+        # The same, chosen on 1024 validation starts, with every evaluation on a moving average of
+        # the weights (decay 0.999: about the last 10k frames): the close view's swings between
+        # checkpoints and seeds were what kept it under 99.9%.
+        Row("close_robot_mc_stored_l1_ema", "robot_close",
+            "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds, "
+            "1024 validation starts, weights averaged (EMA 0.999)",
+            overrides=_STORED_MC + _L1 + ("eval.periodic_starts=1024", "eval.ema_decay=0.999"), seeds=(0, 1, 2)),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
         # netx neurons cannot shift their state, so no motion compensation.
         Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
