@@ -98,6 +98,10 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mod
         clocks = {lines[0].index("time_s"), lines[0].index("train_s")}
         return [",".join(c for i, c in enumerate(l) if i not in clocks) for l in lines]
     assert table(tmp_path / "full") == table(tmp_path / "cut")
+    # The clocks go on across the resume: the resumed run reports its whole time.
+    lines = [l.split(",") for l in (tmp_path / "cut" / "metrics.csv").read_text().splitlines()]
+    times = [float(l[lines[0].index("time_s")]) for l in lines[1:]]
+    assert times == sorted(times) and resumed["train_time_s"] >= times[-1] > 0
 
 
 def test_the_moving_average_follows_each_update_and_is_what_evaluations_use(tmp_path, photo):

@@ -123,8 +123,9 @@ def _vector_env(env):
     return env.base_env._env
 
 
-def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
-    """Write ``checkpoints/last.pt`` atomically (and the replay buffer beside it)."""
+def save_checkpoint(p, run_dir: Path, frames: int, clock: dict | None = None) -> Path:
+    """Write ``checkpoints/last.pt`` atomically (and the replay buffer beside it). ``clock``: the
+    run's seconds so far, ``{"time_s", "validation_s"}``, from which a resumed run's clocks go on."""
     ckdir = run_dir / "checkpoints"
     ckdir.mkdir(parents=True, exist_ok=True)
     task, vec = _task(p.env), _vector_env(p.env)
@@ -148,6 +149,7 @@ def save_checkpoint(p, run_dir: Path, frames: int) -> Path:
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
         "best": p.best,
+        "clock": dict(clock or {}),
         # eval.ema_decay: the weights' moving average, AveragedModel's state ("module.*", "n_averaged").
         "average": p.agent.average.state_dict() if p.agent.average is not None else None,
     }

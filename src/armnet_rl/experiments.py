@@ -379,7 +379,8 @@ def table(suite: str, rows: list[Row], out: Path, seeds=None) -> tuple[str, list
         sr = [r["success_rate"] for r in ok]
         err = [r["mean_error_cm"] for r in ok]
         lim = [r["lattice_limit_cm"] for r in ok]
-        # A resumed run's train_time_s counts only its last segment: leave it out of the mean.
+        # A resumed run's train_time_s: its last segment only where the checkpoint had no clock
+        # (before its "clock" entry), and its segments may have run on other machines: leave it out.
         t = [r.get("train_time_s", 0.0) / 60 for r in ok if not _resumed(r)]
         paper = "" if row.paper is None else f"{row.paper[0]:.1%}, {row.paper[1]} cm"
         first = ok[0] if ok else {}

@@ -150,8 +150,11 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     stop = _Stop()
     stop.install()
     pbar = _progress(cfg, budget, frames)
-    t0 = time.perf_counter()
-    validation_s = 0.0  # time spent in the periodic evaluations, kept out of "train_s"
+    # The clocks go on from the checkpoint's, so that a resumed run reports its whole time (the
+    # work lost after the last checkpoint, redone, counts once).
+    clock = payload.get("clock", {}) if payload else {}
+    t0 = time.perf_counter() - clock.get("time_s", 0.0)
+    validation_s = clock.get("validation_s", 0.0)  # time spent in the periodic evaluations, kept out of "train_s"
     last = {}
     # Log lines go above the progress bar instead of through it.
     with logging_redirect_tqdm() if pbar is not None else contextlib.nullcontext():
@@ -194,7 +197,8 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                     stop.signal = signal.SIGTERM
                 if frames >= next_ckpt or frames >= budget or stop.signal is not None:
                     next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
-                    save_checkpoint(p, run_dir, frames)
+                    save_checkpoint(p, run_dir, frames,
+                                    clock={"time_s": time.perf_counter() - t0, "validation_s": validation_s})
                 if pbar is not None:
                     pbar.update(n)
                     pbar.set_postfix(eps=f"{p.egreedy.eps.item():.2f}",
