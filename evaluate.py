@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 
+from armnet_rl.allocator import tune_malloc
 from armnet_rl.cli import exit_on_user_error
 from armnet_rl.overrides import help_text
 from armnet_rl.reevaluate import reevaluate
@@ -25,6 +26,7 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] in ("-h", "--help"):
         print(help_text("python evaluate.py", {"run": "PATH"}))
         return 0
+    tune_malloc()
     result = reevaluate(argv)
     rows = [
         ("run", result["run"]), ("model / seq / env", f"{result['model']} / {result['seq']} / {result['env']}"),

@@ -17,6 +17,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 
+from armnet_rl.allocator import tune_malloc
 from armnet_rl.cli import exit_on_user_error
 from armnet_rl.config import register, validate
 
@@ -39,6 +40,7 @@ def main(cfg) -> None:
         (Path(job_dir) / "FAILED").unlink(missing_ok=True)  # from an earlier try of this sweep
     summary = None
     with exit_on_user_error(job_dir=job_dir):
+        tune_malloc()  # in every launcher's job process
         if not cfg.resume and restarted_by_slurm(hc.runtime.output_dir):
             cfg.resume = True
         if not cfg.resume:  # (a resume validates the run's saved config instead)

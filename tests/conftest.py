@@ -19,9 +19,11 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
 
+from armnet_rl.allocator import tune_malloc  # noqa: E402
 from armnet_rl.scene import builtin_panel  # noqa: E402
 
 torch.set_num_threads(1)
+tune_malloc()  # as every command does (train.py, evaluate.py, ...): the same allocator under test
 
 
 @pytest.fixture(scope="session")

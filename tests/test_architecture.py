@@ -18,8 +18,8 @@ LAYERS = ("sdnn", "models", "events", "netx_sim")
 ENVIRONMENT = ("task", "envs", "camera", "scene", "panel_drawing", "augment")
 RL_PACKAGES = ("torchrl", "tensordict", "gymnasium", "hydra", "omegaconf")
 NETWORKS = ("sdnn", "models", "qnet", "events", "netx_sim", "onnx_export", "agent")
-# Third-party packages a core module may import inside a function: optional extras.
-OPTIONAL = ("onnx", "onnxruntime")
+# Third-party packages a module may import inside a function: optional extras.
+OPTIONAL = ("onnx", "onnxruntime", "stable_baselines3")
 
 
 def _module(path: Path) -> str:
@@ -83,8 +83,8 @@ def test_the_environment_knows_nothing_of_networks(module):
     assert not [n for n, _ in _project(MODULES[module]) if _is(n, NETWORKS + ("config",))]
 
 
-@pytest.mark.parametrize("module", sorted(m for m in PROJECT if not _is(m, TOOLING)))
-def test_the_core_imports_at_the_top_of_its_files(module):
+@pytest.mark.parametrize("module", sorted(PROJECT))
+def test_every_module_imports_at_the_top_of_its_file(module):
     inner = [n for n, top in MODULES[module] if not top and n.split(".")[0] not in OPTIONAL]
     assert not inner, f"{module} imports {inner} inside a function: the file's header should show its dependencies"
 

@@ -24,6 +24,7 @@ import torch
 from matplotlib.figure import Figure
 
 from .agent import make_run_qnet, make_scene, run_scenario
+from .allocator import tune_malloc
 from .augment import PRESETS, CameraFaults, apply, draw_gains
 from .cli import _one_line, exit_on_user_error
 from .errors import ConfigError, RunError
@@ -327,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         print(help_text("python -m armnet_rl.deploy", {k: v for k, v in own.items() if k != "run"}))
         return 0
     with exit_on_user_error():
+        tune_malloc()
         args, overrides = split_args(argv, own)
         if args["run"] is None:
             raise ConfigError("missing run=PATH: the run directory whose policy runs the protocol")

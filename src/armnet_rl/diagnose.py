@@ -31,6 +31,7 @@ import torch
 from matplotlib.figure import Figure
 
 from . import agent as A
+from .allocator import tune_malloc
 from .cli import _one_line, exit_on_user_error
 from .errors import ConfigError, RunError
 from .evaluation import evaluate, select_starts
@@ -146,6 +147,7 @@ def main(argv: list[str]) -> int:
         print(help_text("python -m armnet_rl.diagnose", {"run": "PATH", "max_paths": "N (failing paths drawn, default 30)",
                                                          "out": "DIR (default: the run directory)"}))
         return 0
+    tune_malloc()
     out = diagnose(argv)
     kinds = ", ".join(f"{k} {v}" for k, v in out["failure_kinds"].items())
     print(f"{out['run']}: {out['success_rate']:.2%} centred of {out['n_starts']} starts; failed: {kinds}; "

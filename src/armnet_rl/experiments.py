@@ -16,6 +16,8 @@ a finished run (about 1.9 GB) is deleted; its weights stay.
 """
 from __future__ import annotations
 
+import csv
+import importlib.metadata
 import json
 import os
 import platform
@@ -27,11 +29,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from matplotlib.figure import Figure
+
 from .bench.options import Option, parse
 from .checkpoints import FRAME_ROWS_DIR
 from .cli import exit_on_user_error
 from .errors import ConfigError
 from .files import save_figure, write_text
+from .reevaluate import ship_policy
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -318,8 +323,6 @@ def _resumed(result: dict) -> bool:
 
 def _time_to(results: list[dict], rate: float) -> str:
     """Training minutes until the validation success first reached ``rate``, per seed."""
-    import csv
-
     out = []
     for r in results:
         with open(Path(r["_dir"]) / "metrics.csv", newline="") as f:
@@ -341,10 +344,9 @@ def _machine() -> str:
                 break
     except OSError:
         pass
-    import torch
-
+    torch_version = importlib.metadata.version("torch")  # without importing torch
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{cpu}, {cores} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}, torch {torch.__version__}"
+    return f"{cpu}, {cores} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}, torch {torch_version}"
 
 
 def _commit() -> str:
@@ -420,16 +422,12 @@ def views_table(stats: list[dict]) -> str:
 def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     """Grid centred against synops per decision (first frames included), one point per run, with
     the ANN's MACs and a tenth of them as lines: the accuracy-cost curve."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     points = [(s["row"], r) for s in stats for r in s["results"] if r.get("model") == "sigma_delta"]
     if not points:
         return None
     macs = points[0][1]["ann_macs_per_decision"]
-    fig, ax = plt.subplots(figsize=(6.4, 4))
+    fig = Figure(figsize=(6.4, 4))
+    ax = fig.subplots()
     for i, (row, r) in enumerate(points):
         ax.scatter(r["synops_exact_per_decision"], 100 * r["success_rate"], color=f"C{i % 10}", label=f"{row.name} s{r['seed']}")
     ax.axvline(macs, color="black", ls="--", lw=1, label=f"ANN MACs ({macs / 1e3:,.0f}k)")
@@ -441,7 +439,6 @@ def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -478,21 +475,15 @@ def gap_table(stats: list[dict]) -> str:
 
 def learning_curves(stats: list[dict], path: Path) -> Path | None:
     """Validation success rate vs frames of every run, one panel per row."""
-    import csv
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     with_runs = [s for s in stats if s["results"] and not s["row"].same_as]
     if not with_runs:
         return None
-    fig, axes = plt.subplots(1, len(with_runs), figsize=(3.2 * len(with_runs), 2.8), squeeze=False, sharey=True)
+    fig = Figure(figsize=(3.2 * len(with_runs), 2.8))
+    axes = fig.subplots(1, len(with_runs), squeeze=False, sharey=True)
     for ax, s in zip(axes[0], with_runs):
         for r in s["results"]:
-            f = Path(r["_dir"]) / "metrics.csv"
-            pts = [(int(x["frames"]), float(x["success_rate"])) for x in csv.DictReader(open(f)) if x.get("success_rate")]
+            with open(Path(r["_dir"]) / "metrics.csv", newline="") as f:
+                pts = [(int(x["frames"]), float(x["success_rate"])) for x in csv.DictReader(f) if x.get("success_rate")]
             if pts:
                 ax.plot(*zip(*pts), marker=".", label=f"seed {r['seed']}")
         ax.set_title(s["row"].name, fontsize=9)
@@ -502,7 +493,6 @@ def learning_curves(stats: list[dict], path: Path) -> Path | None:
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -633,8 +623,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.ship and len(args.ship) != 2:
             raise ConfigError(f"ship={','.join(args.ship)!r} is not valid: expected ROW,DEST")
     if args.ship:
-        from .reevaluate import ship_policy
-
         name, dest = args.ship
         row = next(r for r in rows if r.name == name)
         print(f"shipped {ship_policy(run_dir(args.out, suite, row, (args.seeds or row.seeds)[0]), Path(dest))}")

@@ -33,6 +33,7 @@ from omegaconf import OmegaConf
 from torchrl.modules import QValueActor
 
 from .agent import make_scene, run_scenario
+from .allocator import tune_malloc
 from .cli import exit_on_user_error
 from .deploy import ArmController
 from .task import grid_starts
@@ -397,6 +398,7 @@ def main(argv: list[str] | None = None) -> int:
                         required=("format",)))
         return 0
     with exit_on_user_error():
+        tune_malloc()
         run, fmt, episodes, overrides = _parse(argv)
         cfg, payload = load_run(run, overrides)
         weights, selected = trained_weights(run, cfg, payload, with_info=True)

@@ -9,6 +9,9 @@ import json
 import os
 import sys
 
+from ..allocator import tune_malloc
+from ..cli import exit_on_user_error
+
 COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
 
 
@@ -18,12 +21,11 @@ def main(argv: list[str] | None = None) -> int:
         got = argv[0] if argv else "nothing"
         print(f"error: bench command must be one of {', '.join(COMMANDS)}, got {got!r}", file=sys.stderr)
         return 2
-    from ..cli import exit_on_user_error
-
     # TorchRL logs its storages' sizes on stdout, where the JSON goes; it reads the level when imported.
     os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
     module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
+        tune_malloc()  # as train.py and evaluate.py do, so that the figures are theirs
         result = module.main(argv[1:])
     print(json.dumps(result, indent=2))
     return 0

@@ -17,8 +17,12 @@ import time
 from pathlib import Path
 
 import torch
+from hydra import compose, initialize_config_dir
 
+from ..config import register
 from ..errors import ConfigError
+from ..overrides import CONF_DIR
+from ..training import run
 from .options import Option, parse
 
 
@@ -31,12 +35,6 @@ def _written() -> int:
 
 
 def bench(model: str, seq: str, frames: int, every: int, threads: int) -> dict:
-    from hydra import compose, initialize_config_dir
-
-    from ..config import register
-    from ..overrides import CONF_DIR
-    from ..training import run
-
     torch.set_num_threads(threads)
     register()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):

@@ -16,6 +16,9 @@ import time
 
 import numpy as np
 
+from ..camera import Camera
+from ..envs import PanelCenteringVectorEnv, make_env
+from ..scene import builtin_panel
 from .options import Option, parse
 
 
@@ -37,10 +40,6 @@ OPTIONS = {
 def main(argv: list[str]) -> dict:
     args = parse("python -m armnet_rl.bench env", argv, OPTIONS)
 
-
-    from ..camera import Camera
-    from ..envs import PanelCenteringVectorEnv, make_env
-    from ..scene import builtin_panel
 
     scene = builtin_panel()
     rng = np.random.default_rng(0)

@@ -23,12 +23,15 @@ import os
 import statistics
 import time
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
+from ..camera import Camera
 from ..errors import ConfigError, MissingFileError
 from ..qnet import make_qnet
+from ..scene import builtin_panel
 from .options import Option, parse
 
 
@@ -58,11 +61,6 @@ def _moving_frames(source: str, episodes: int, steps: int, step_cm: float, chann
     angle = 2 * torch.pi * torch.rand(episodes, generator=g)
     direction = torch.stack([angle.cos(), angle.sin()], -1)
     if source == "panel":
-        import numpy as np
-
-        from ..camera import Camera
-        from ..scene import builtin_panel
-
         scene = builtin_panel()
         camera = Camera(scene, 40.0, grey=channels == 1)
         w, h = scene.size_px

@@ -36,10 +36,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from hydra import compose, initialize_config_dir
 from torch import nn
 
+from ..agent import make_scene, run_scenario
+from ..config import register
+from ..envs import PanelCenteringEnv, PanelCenteringVectorEnv
 from ..errors import ConfigError
 from ..files import write_json
+from ..models import ArmNet
+from ..overrides import CONF_DIR
+from ..training import run, validation_starts
 from .options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
@@ -54,19 +61,12 @@ def _settings(frames: int, eval_every: int, eval_starts: int, seed: int) -> list
 
 
 def _config(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-
-    from ..config import register
-    from ..overrides import CONF_DIR
-
     register()
     with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
         return compose("config", overrides=overrides)
 
 
 def run_armnet_rl(frames: int, eval_every: int, eval_starts: int, seed: int) -> dict:
-    from ..training import run
-
     cfg = _config(_settings(frames, eval_every, eval_starts, seed))
     with tempfile.TemporaryDirectory() as d:
         result = run(cfg, d)
@@ -78,8 +78,6 @@ def run_armnet_rl(frames: int, eval_every: int, eval_starts: int, seed: int) -> 
 
 
 def _armnet():
-    from ..models import ArmNet
-
     return ArmNet("ann")
 
 
@@ -94,10 +92,6 @@ def run_sb3(frames: int, eval_every: int, eval_starts: int, seed: int) -> dict:
         from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
     except ImportError:
         raise ConfigError("bench peer needs Stable-Baselines3: pip install -e '.[peer]'") from None
-    from ..agent import make_scene, run_scenario
-    from ..envs import PanelCenteringEnv, PanelCenteringVectorEnv
-    from ..training import validation_starts
-
     cfg = _config(_settings(frames, eval_every, eval_starts, seed))
     scene, scenario = make_scene(cfg), run_scenario(cfg)
     starts = validation_starts(type("P", (), {"scene": scene})(), cfg)

@@ -16,10 +16,15 @@ loss.synops_weight=0.5 model.learnable_threshold=true``).
 """
 from __future__ import annotations
 
+import os
 import time
 
 import torch
+from omegaconf import OmegaConf
 
+from ..agent import updates_per_batch
+from ..config import Config
+from ..training import build
 from .options import Option, parse
 
 
@@ -34,12 +39,6 @@ def _timed(fn, acc: list):
 
 
 def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | None = None) -> dict:
-    from omegaconf import OmegaConf
-
-    from ..agent import updates_per_batch
-    from ..config import Config
-    from ..training import build
-
     torch.set_num_threads(threads)
     cfg = OmegaConf.structured(Config)
     if seq == "robot":  # issue #16's chosen point: the state carried, the stored-state learner
@@ -93,8 +92,6 @@ def main(argv: list[str]) -> dict:
     args = parse("python -m armnet_rl.bench train", argv, OPTIONS)
     combos = [tuple(c.split("/")) for c in args.only] if args.only else COMBOS
     out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads, args.num_envs) for m, s in combos}
-    import os
-
     out["threads"] = args.threads
     out["load_average_1min"] = round(os.getloadavg()[0], 2)
     return out
