@@ -1,14 +1,15 @@
 """glibc's malloc set for large, short-lived tensors: freed memory is kept and reused.
 
 A sigma-delta pass over a batch allocates tensors of tens to hundreds of MB (a fixed-mode
-evaluation's layer input ``[1024, 5, 24, 18, 18]`` float32 is 159 MB) and frees them a few
+evaluation's conv1 output ``[1024, 5, 24, 18, 18]`` float32 is 159 MB) and frees them a few
 milliseconds later. glibc serves every block above its mmap threshold (32 MB at most on 64-bit
 Linux) with a fresh ``mmap`` and unmaps it on ``free``, so the kernel zero-fills each of its
 pages again on first touch: ``make train`` took 19.8 million page faults and 76 s of system
 time, and a grid evaluation spent 70 of its 100 s in the kernel. With ``M_MMAP_MAX = 0`` every
 block comes from the heap, and with ``M_TOP_PAD`` = 512 MB the heap grows and shrinks in large
 steps, so freed blocks are reused instead of returned and faulted in again (README, Benchmarks).
-The price is memory that a process keeps after it freed it: 5-10% more peak resident memory.
+The price is memory that a process keeps after it freed it: up to a fifth more peak resident
+memory (``make train``: 5.1-5.6 GB against 4.6), 1% where the replay buffer dominates.
 
 ``ARMNET_RL_MALLOC=system`` keeps glibc's defaults; so does any ``MALLOC_*`` variable (``MALLOC_ARENA_MAX``, ``MALLOC_TOP_PAD_``, ...) or
 ``GLIBC_TUNABLES`` that the user set (their setting wins). Elsewhere than glibc (macOS, musl)
