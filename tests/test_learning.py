@@ -65,7 +65,7 @@ def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
 
 @pytest.mark.parametrize("mode", [
     ("seq=fixed",),
-    ("seq=robot", "model.motion_compensation=true", "loss.synops_weight=0.5", "model.learnable_threshold=true"),
+    ("seq=robot", "model.motion_compensation=true", "loss.synops_weight=0.25", "model.learnable_threshold=true"),
 ], ids=["fixed", "robot_mc_sparse"])
 def test_sigma_delta_learns_in_both_modes(tmp_path, mode):
     """The sigma-delta network learns, in the paper's fixed mode and in the robot's mode with the

@@ -321,7 +321,7 @@ def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_pa
     training batches' synops and reports the learner's gap against the acting policy (none with
     the stored state; past the window, some with a 4-frame window)."""
     cfg = make_cfg("seq=robot", f"seq.learner={learner}", "seq.window=4", "model.motion_compensation=true",
-                   "loss.synops_weight=0.5", "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
+                   "loss.synops_weight=0.25", "train.frames=240", "eval.gap_starts=8", *SMALL, *photo)
     res = run_cfg(cfg, tmp_path)
     gap = res["learner_gap"]
     assert gap["learner"] == learner and 0 <= gap["same_action"] <= 1 and gap["max_abs_dq"] >= gap["mean_abs_dq"] >= 0
@@ -335,6 +335,27 @@ def test_robot_mode_with_motion_compensation_and_the_sparsity_loss_trains(tmp_pa
     assert logged and all(0 < v < 1_612_120 for v in logged)
     assert res["synops_exact_per_later_frame"] < res["synops_exact_per_first_frame"]
     assert_matches_golden(f"small_robot_mc_synops_{learner}", json.loads((tmp_path / "eval.json").read_text()))
+
+
+@pytest.mark.parametrize("learner", ["window", "stored"])
+def test_the_sparsity_loss_counts_the_learner_pass_alone(tmp_path, photo, learner):
+    """The DQN loss's target pass runs with autograd on but the target's detached weights: its
+    events train nothing, so the penalty is the online pass's cost per frame of that pass."""
+    from armnet_rl.training import build
+
+    cfg = make_cfg("seq=robot", f"seq.learner={learner}", "seq.window=4", "model.motion_compensation=true",
+                   "loss.synops_weight=0.25", "model.learnable_threshold=true", *SMALL, *photo)
+    p = build(cfg, tmp_path)
+    try:
+        p.agent.store(next(iter(p.collector)))
+        batch = p.agent.buffer.sample()
+        with p.qnet.measure_cost() as cost:
+            p.agent.loss(batch)
+    finally:
+        p.collector.shutdown()
+    frames_per_sample = 4 if learner == "window" else 1  # the window re-runs 4 frames; the stored state one
+    assert cost.frames == batch.numel() * frames_per_sample
+    assert cost.penalty().requires_grad and float(cost.penalty().detach()) > 0
 
 
 def test_controller_with_motion_compensation_acts_as_the_policy_in_the_env(tmp_path, photo):

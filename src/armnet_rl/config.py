@@ -167,8 +167,9 @@ class LossConfig:
     double_dqn: bool = False
     loss_function: LossFunction = LossFunction.smooth_l1  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
-    # Sparsity: add synops_weight x sum(|event| x fan-out) / ANN MACs per frame to the loss
-    # (Lava-DL's event-rate loss, weighted by each event's cost); 0: off, the paper's loss.
+    # Sparsity: add synops_weight x sum(|event| x fan-out) / ANN MACs per frame of the learner's
+    # online pass to the loss (Lava-DL's event-rate loss, weighted by each event's cost; the
+    # target pass is not counted); 0: off, the paper's loss. The sparsity suite uses 0.25.
     synops_weight: float = 0.0
 
 

@@ -63,9 +63,9 @@ class Row:
 
 SEEDS = (0, 1, 2)
 # The sparsity suite's building blocks: the exact (stored-state) learner with motion compensation,
-# and the chosen sparsity recipe (synops loss 0.5 with learnt thresholds).
+# and the chosen sparsity recipe (synops loss 0.25 with learnt thresholds).
 _STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
-_L1 = ("loss.synops_weight=0.5", "model.learnable_threshold=true")
+_L1 = ("loss.synops_weight=0.25", "model.learnable_threshold=true")
 SUITES: dict[str, list[Row]] = {
     "paper": [
         Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
@@ -100,20 +100,20 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_mc_stored", "robot_far", "far, robot mode (stored state), motion-compensated",
             overrides=_STORED_MC),
         Row("robot_mc_stored_l1", "robot_far",
-            "far, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds", SEEDS,
+            "far, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds", SEEDS,
             overrides=_STORED_MC + _L1),
         Row("robot_mc_stored_l2", "robot_far",
-            "far, robot mode (stored state), motion-compensated, synops loss 2, learnt thresholds",
-            overrides=_STORED_MC + ("loss.synops_weight=2.0", "model.learnable_threshold=true")),
+            "far, robot mode (stored state), motion-compensated, synops loss 1, learnt thresholds",
+            overrides=_STORED_MC + ("loss.synops_weight=1.0", "model.learnable_threshold=true")),
         # The chosen recipe (robot_mc_stored_l1) unchanged in the close view (20 cm, 4992 starts).
         Row("close_robot_mc_stored_l1", "robot_close",
-            "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds",
+            "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds",
             overrides=_STORED_MC + _L1, seeds=(0, 1, 2)),
         # The same, chosen on 1024 validation starts, with every evaluation on a moving average of
         # the weights (decay 0.999: about the last 10k frames): the close view's swings between
         # checkpoints and seeds were what kept it under 99.9%.
         Row("close_robot_mc_stored_l1_ema", "robot_close",
-            "close, robot mode (stored state), motion-compensated, synops loss 0.5, learnt thresholds, "
+            "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds, "
             "1024 validation starts, weights averaged (EMA 0.999)",
             overrides=_STORED_MC + _L1 + ("eval.periodic_starts=1024", "eval.ema_decay=0.999"), seeds=(0, 1, 2)),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
@@ -125,17 +125,17 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_stored", "robot_far", "far, robot mode (stored state), no motion compensation",
             overrides=("seq.learner=stored",)),
         Row("robot_netx_l1", "robot_far",
-            "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.5, learnt thresholds",
+            "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT), synops loss 0.25, learnt thresholds",
             overrides=("model=sigma_delta_netx", "seq.learner=stored") + _L1),
         # The same with a value scale of 64 for the file and QAT: 4x the headroom of 256, whose
         # states overflowed 24 bits on robot_netx_l1 (conv2's pre-activations reach 10.9).
         Row("robot_netx_l1_v64", "robot_far",
-            "far, robot mode (stored state), netx variant (QAT, value scale 64), synops loss 0.5, learnt thresholds",
+            "far, robot mode (stored state), netx variant (QAT, value scale 64), synops loss 0.25, learnt thresholds",
             overrides=("model=sigma_delta_netx", "model.netx_value_scale=64", "seq.learner=stored") + _L1),
         # The paper's fixed 5-frame mode with the same recipe: every decision restarts from the zero
         # state with a full first frame, so its best point stays far above a tenth.
         Row("fixed_mc_l1", "paper_far",
-            "far, fixed 5 frames, motion-compensated, synops loss 0.5, learnt thresholds",
+            "far, fixed 5 frames, motion-compensated, synops loss 0.25, learnt thresholds",
             overrides=("model.motion_compensation=true",) + _L1),
     ],
 }

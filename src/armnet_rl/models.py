@@ -105,7 +105,8 @@ class ArmNet(nn.Module):
       and every frame counts as a first frame.
     - ``moves``: with ``motion_compensation``, int ``[B, T]``: the camera's move just before each
       frame (0 up, 1 down, 2 left, 3 right; ``NO_MOVE`` = -1 for none); ``None``: no moves.
-    - ``cost``: an ``EventCost`` that sums the events' L1 cost (with gradient) for a sparsity loss.
+    - ``cost``: an ``EventCost`` that sums the events' L1 cost (with gradient) for a sparsity loss,
+      in a pass that trains the weights only (autograd on and the weights requiring gradient).
     - ``grad_last_only``: only the last step's Q will be back-propagated (the earlier steps'
       values carry no gradient): from the zero state, the backward pass then runs on the last
       step alone, a ``T``-th of the work, with the same gradient.
@@ -334,6 +335,10 @@ class ArmNet(nn.Module):
         grad_last_only: bool = False,
     ) -> tuple[Tensor, State]:
         x = self._frames(frames)
+        if cost is not None and not (torch.is_grad_enabled() and self.layers["conv1"].synapse.weight.requires_grad):
+            # A pass whose weights take no gradient (a DQN loss's target pass, with the target's
+            # detached copy of them, or any pass under no_grad) trains nothing: not the cost.
+            cost = None
         if cost is not None:
             cost.add_frames(x.shape[0] * x.shape[1])
         B, T = x.shape[:2]
@@ -503,7 +508,7 @@ class ArmNet(nn.Module):
             events, out = delta(x.unsqueeze(1), {"ref": ref}, threshold=params.get(name, {}).get("threshold"))
             new[f"{name}_ref"] = out["ref"]
             # What the next layer has reconstructed, with the events' gradient (straight-through).
-            x = out["ref"] + (events[:, 0] - events[:, 0].detach())
+            x = out["ref"] + (events[:, 0] - events[:, 0].detach()) if events.requires_grad else out["ref"]
         raise AssertionError("ArmNet ends with its Output layer")
 
     def _count_fill(self, name, old_ref, move, moved, first, counter) -> None:

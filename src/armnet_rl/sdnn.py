@@ -171,18 +171,23 @@ class Delta(nn.Module):
         _check_sequence(x, 3, "Delta")
         _check_reset(reset, x)
         ref = torch.zeros_like(x[:, 0]) if state is None else state["ref"].detach().to(x.dtype)
-        # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
-        exact = x - _previous(x, ref, reset)
         if threshold is None:
             threshold = self.threshold.clamp(min=0.0) if self.learnable else self.threshold
         if not self.learnable and float(threshold) == 0.0:
             # Nothing is held back: the events are the exact changes, no loop needed.
-            return exact, {"ref": x[:, -1].detach()}
+            return x - _previous(x, ref, reset), {"ref": x[:, -1].detach()}
 
         th = threshold
         th_value = th.detach() if isinstance(th, Tensor) else th
-        x_hat, sent, d = _encode(x.detach(), ref, reset, th_value, deltas=self.learnable)
-        ref = x_hat[:, -1]
+        needs_grad = torch.is_grad_enabled() and (x.requires_grad or (isinstance(th, Tensor) and th.requires_grad))
+        x_hat, sent, d = _encode(x.detach(), ref, reset, th_value, deltas=self.learnable and needs_grad)
+        new_ref = x_hat[:, -1]
+        if not needs_grad:
+            # Nothing here takes a gradient (a DQN loss's target pass): the events are all.
+            return sent, {"ref": new_ref}
+        # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
+        exact = x - _previous(x, ref, reset)
+        ref = new_ref
         out = sent + (exact - exact.detach())
         if self.learnable:
             fired = sent != 0
@@ -388,9 +393,11 @@ class EventCost:
     For every synapse block, each call adds ``sum(|event| x fan-out)`` of the events it receives
     (graded values, with their straight-through gradient: Lava-DL's event-rate loss, weighted by
     what each event costs) and the exact synops ``sum((event != 0) x fan-out)`` (no gradient).
-    Only calls made with autograd on are counted, so a DQN loss's target pass (under
-    ``torch.no_grad``) adds nothing. ``penalty()`` is the L1 cost per frame as a fraction of the
-    ANN's MACs per frame, ``synops_per_frame()`` the exact count per frame.
+    ``ArmNet.forward`` adds only the passes that train its weights: a DQN loss's target pass, which
+    runs with autograd on but with the target's detached weights, adds nothing (it used to, which
+    halved the penalty's gradient per frame: README, Sparse by training).
+    ``penalty()`` is the L1 cost per frame as a fraction of the ANN's MACs per frame,
+    ``synops_per_frame()`` the exact count per frame.
     """
 
     def __init__(self, macs_per_frame: int) -> None:
@@ -399,19 +406,12 @@ class EventCost:
         self.synops: Tensor | float = 0.0
         self.frames = 0
 
-    @property
-    def active(self) -> bool:
-        return torch.is_grad_enabled()
-
     def add_frames(self, n: int) -> None:
-        if self.active:
-            self.frames += int(n)
+        self.frames += int(n)
 
     def add(self, events: Tensor, fan_out: Tensor) -> None:
         """``events [B, T, ...]`` received by a block whose inputs each reach ``fan_out`` outputs
         (``[H, W]`` per position for a conv, a scalar for a dense layer)."""
-        if not self.active:
-            return
         self.l1 = self.l1 + (events.abs() * fan_out).sum()
         self.synops = self.synops + ((events.detach() != 0) * fan_out).sum()
 

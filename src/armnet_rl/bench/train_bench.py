@@ -10,9 +10,9 @@ random warm-up, and reports:
 
 Combinations: ``ann`` and ``sigma_delta`` in ``fixed`` and ``variable`` (the paper's modes, the
 defaults otherwise), and ``sigma_delta/robot``: the state carried through the episode with the
-stored-state learner, motion compensation, learnt thresholds and the synops loss 0.5 (issue
+stored-state learner, motion compensation, learnt thresholds and the synops loss 0.25 (issue
 #16's chosen point, ``+experiment=robot_far model.motion_compensation=true
-loss.synops_weight=0.5 model.learnable_threshold=true``).
+loss.synops_weight=0.25 model.learnable_threshold=true``).
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
     if seq == "robot":  # issue #16's chosen point: the state carried, the stored-state learner
         seq = "variable"
         cfg.seq.max_len, cfg.seq.learner, cfg.seq.window = None, "stored", 8
-        cfg.model.motion_compensation, cfg.model.learnable_threshold, cfg.loss.synops_weight = True, True, 0.5
+        cfg.model.motion_compensation, cfg.model.learnable_threshold, cfg.loss.synops_weight = True, True, 0.25
     cfg.model.kind, cfg.seq.mode = model, seq
     if num_envs:
         cfg.env.num_envs = num_envs
