@@ -18,7 +18,7 @@ glibc = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt an
 # In a fresh process: how many bytes glibc holds in mmapped blocks before and while a 64 MB
 # block is allocated (mallinfo2's hblkhd), after tune_malloc() or not.
 PROBE = """
-import ctypes, sys
+import ctypes
 from armnet_rl.allocator import tune_malloc
 class Info(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",

@@ -11,9 +11,9 @@ steps, so freed blocks are reused instead of returned and faulted in again (READ
 The price is memory that a process keeps after it freed it: up to a fifth more peak resident
 memory (``make train``: 5.1-5.6 GB against 4.6), 1% where the replay buffer dominates.
 
-``ARMNET_RL_MALLOC=system`` keeps glibc's defaults; so does any ``MALLOC_*`` variable (``MALLOC_ARENA_MAX``, ``MALLOC_TOP_PAD_``, ...) or
-``GLIBC_TUNABLES`` that the user set (their setting wins). Elsewhere than glibc (macOS, musl)
-nothing changes.
+``ARMNET_RL_MALLOC=system`` keeps glibc's defaults; so does any ``MALLOC_*`` variable
+(``MALLOC_ARENA_MAX``, ``MALLOC_TOP_PAD_``, ...) or ``GLIBC_TUNABLES`` that the user set (their
+setting wins). Elsewhere than glibc (macOS, musl) nothing changes.
 """
 from __future__ import annotations
 
