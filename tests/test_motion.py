@@ -1,4 +1,6 @@
 """Ego-motion-compensated sigma-delta: exactness, where events go, gradients, counting, the env's moves."""
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -157,7 +159,13 @@ def test_the_event_cost_gradient_makes_the_network_sparser():
         cost.penalty().backward()
         optim.step()
     assert synops[-1] < 0.7 * synops[0]
-    # Nothing is counted without autograd (a DQN loss's target pass).
+    # Without the exact count the penalty is the same, bit for bit; only the logged count is missing.
+    counted, uncounted = EventCost(mc.macs_per_frame()), EventCost(mc.macs_per_frame(), count_synops=False)
+    mc(frames, moves=moves, cost=counted)
+    mc(frames, moves=moves, cost=uncounted)
+    assert torch.equal(counted.penalty(), uncounted.penalty()) and counted.synops_per_frame() > 0
+    assert math.isnan(uncounted.synops_per_frame())
+    # Nothing is counted without autograd.
     cost = EventCost(mc.macs_per_frame())
     with torch.no_grad():
         mc(frames, moves=moves, cost=cost)

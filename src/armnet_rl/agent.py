@@ -453,11 +453,12 @@ class Agent:
         With ``loss.synops_weight > 0`` the loss is ``DQN + synops_weight x penalty``, the penalty
         being ``sum(|event| x fan-out)`` per frame over the ANN's MACs (:class:`~armnet_rl.sdnn.EventCost`):
         Lava-DL's event-rate loss, weighted by what each event costs. Without the penalty the
-        cost is only logged, and ``measure=False`` skips it (it took 9% of an ANN run's time).
+        cost is only logged, and ``measure=False`` skips it (it took 9% of an ANN run's time); with
+        the penalty, ``measure=False`` skips the exact synops count, which only the log reads.
         """
         batch = self.buffer.sample().to(self.cfg.device)
         measured = self.qnet is not None and (measure or self.cfg.loss.synops_weight > 0)
-        with (self.qnet.measure_cost() if measured else contextlib.nullcontext()) as cost:
+        with (self.qnet.measure_cost(count_synops=measure) if measured else contextlib.nullcontext()) as cost:
             out = self.loss(batch)
         loss = out["loss"]
         weight = self.cfg.loss.synops_weight

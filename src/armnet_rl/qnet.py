@@ -116,9 +116,10 @@ class _ArmQNet(TensorDictModuleBase):
             self.counter = previous
 
     @contextlib.contextmanager
-    def measure_cost(self) -> Iterator[EventCost]:
-        """Sum the event cost (a sparsity loss, with gradient) of every call made inside the ``with``."""
-        previous, self.cost = self.cost, EventCost(self.net.macs_per_frame())
+    def measure_cost(self, count_synops: bool = True) -> Iterator[EventCost]:
+        """Sum the event cost (a sparsity loss, with gradient) of every call made inside the ``with``;
+        ``count_synops``: also the exact synops (a count for the log, no gradient)."""
+        previous, self.cost = self.cost, EventCost(self.net.macs_per_frame(), count_synops)
         try:
             yield self.cost
         finally:

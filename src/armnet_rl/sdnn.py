@@ -400,8 +400,10 @@ class EventCost:
     ``synops_per_frame()`` the exact count per frame.
     """
 
-    def __init__(self, macs_per_frame: int) -> None:
+    def __init__(self, macs_per_frame: int, count_synops: bool = True) -> None:
         self.macs_per_frame = float(macs_per_frame)
+        # The exact count is only logged; an update that does not log it need not count it.
+        self.count_synops = bool(count_synops)
         self.l1: Tensor | float = 0.0
         self.synops: Tensor | float = 0.0
         self.frames = 0
@@ -413,7 +415,8 @@ class EventCost:
         """``events [B, T, ...]`` received by a block whose inputs each reach ``fan_out`` outputs
         (``[H, W]`` per position for a conv, a scalar for a dense layer)."""
         self.l1 = self.l1 + (events.abs() * fan_out).sum()
-        self.synops = self.synops + ((events.detach() != 0) * fan_out).sum()
+        if self.count_synops:
+            self.synops = self.synops + ((events.detach() != 0) * fan_out).sum()
 
     def penalty(self) -> Tensor:
         """``sum(|event| x fan-out)`` per frame over the ANN's MACs per frame (0 if nothing ran)."""
@@ -422,7 +425,8 @@ class EventCost:
         return self.l1 / (self.frames * self.macs_per_frame)
 
     def synops_per_frame(self) -> float:
-        return float(self.synops) / self.frames if self.frames else float("nan")
+        """The exact synops per frame; nan if nothing ran or ``count_synops`` was off."""
+        return float(self.synops) / self.frames if self.frames and self.count_synops else float("nan")
 
 
 # ------------------------------------------------------------------------------ ego-motion
