@@ -9,6 +9,8 @@ import torch
 import armnet_rl  # noqa: F401  (importing registers the env)
 from armnet_rl.envs import PanelCenteringEnv, PanelCenteringVectorEnv, make_env
 from armnet_rl.errors import ConfigError
+from armnet_rl.camera import Camera
+from armnet_rl.scene import builtin_panel
 from armnet_rl.task import RandomStarts, build_task, scenario_from
 
 UP, DOWN, LEFT, RIGHT = range(4)
@@ -269,3 +271,56 @@ def test_near_starts_that_cannot_leave_the_success_radius_are_refused(small_scen
         build_task("far", small_scene, 4, RandomStarts(0.5, 1.0), 40, False, {})
     with pytest.raises(ConfigError, match="near_fraction=2"):
         RandomStarts(2)
+
+
+def _panels(*seeds, style="plain"):
+    return [builtin_panel(seed=k, width_px=1360, height_px=1080, px_per_cm=20.0, pad_px=400, style=style) for k in seeds]
+
+
+def test_training_on_several_panels_draws_one_per_episode_with_its_own_target_and_camera():
+    panels = _panels(0, 1, 2)
+    env = PanelCenteringVectorEnv(48, "far", panels)
+    obs, info = env.reset(seed=0)
+    task = env.task
+    assert set(task.panel.tolist()) == {0, 1, 2}  # 48 draws of 3 panels
+    targets = np.array([p.target_px for p in panels])
+    assert len({t[0] for t in targets}) == 3  # the seeds move the target
+    for i in range(48):
+        k = task.panel[i]
+        assert np.array_equal(obs[i], Camera(panels[k], 40.0).observe(task.positions[i : i + 1])[0])
+        d = np.hypot(*(task.positions[i] - targets[k])) / 20.0
+        assert info["distance_cm"][i] == pytest.approx(d)
+        # A random start lies outside the success radius of every panel's target.
+        assert (np.hypot(*(task.positions[i] - targets).T) / 20.0 >= 3.0).all()
+    # The reward follows the env's own panel: a move towards its target pays +1.
+    before = task.distance_px()
+    _, reward, terminated, truncated, _ = env.step(np.full(48, RIGHT))
+    going = ~(terminated | truncated)
+    closer = task.distance_px() < before
+    assert going.sum() > 40 and closer[going].any() and not closer[going].all()
+    np.testing.assert_array_equal(reward[going], np.where(closer[going], 1.0, -1.0))
+    # Resets draw again: after more episodes every env has met more than one panel.
+    seen = [set() for _ in range(48)]
+    for _ in range(5):
+        env.reset()
+        for i, k in enumerate(task.panel.tolist()):
+            seen[i].add(k)
+    assert sum(len(s) > 1 for s in seen) > 40
+
+
+def test_one_panel_draws_no_panel_numbers():
+    # The paper's runs: a task of one panel draws exactly the random numbers it always drew.
+    one = PanelCenteringVectorEnv(16, "far", _panels(0)[0])
+    listed = PanelCenteringVectorEnv(16, "far", _panels(0))
+    a, _ = one.reset(seed=4)
+    b, _ = listed.reset(seed=4)
+    assert np.array_equal(a, b) and np.array_equal(one.task.positions, listed.task.positions)
+    assert np.array_equal(one.np_random.random(4), listed.np_random.random(4))
+
+
+def test_panels_of_other_sizes_or_near_starts_are_refused():
+    small = builtin_panel(seed=1, width_px=680, height_px=540, px_per_cm=10.0, pad_px=200)
+    with pytest.raises(ConfigError, match="must share one size and scale"):
+        PanelCenteringVectorEnv(4, "far", _panels(0) + [small])
+    with pytest.raises(ConfigError, match="near starts .* need one panel"):
+        PanelCenteringVectorEnv(4, "far", _panels(0, 1), start=RandomStarts(0.25))

@@ -5,6 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
+from armnet_rl.errors import ConfigError
 from armnet_rl.scene import PanelScene, builtin_panel, read_image
 
 
@@ -134,3 +135,41 @@ def test_packaged_photo_scene_loads_by_pkg_path():
     assert scene.target_px == (388.0, 512.0)
     with pytest.raises(FileNotFoundError, match="no installed package 'not_a_package'"):
         PanelScene.from_file("pkg://not_a_package/x.jpg", "pkg://armnet_rl/scenes/grace_hopper.yaml")
+
+
+def _look_alikes(scene, threshold: float) -> int:
+    """How many places 5 cm or more from the target look like its dial (normalised correlation of
+    the 8 x 8 cm patch around it, grey)."""
+    g = cv2.cvtColor(scene.image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    x, y = (int(v) for v in scene.target_px)
+    r = int(4 * scene.px_per_cm)
+    match = cv2.matchTemplate(g, g[y - r:y + r, x - r:x + r], cv2.TM_CCOEFF_NORMED)
+    yy, xx = np.mgrid[:match.shape[0], :match.shape[1]]
+    far = 5 * scene.px_per_cm
+    match[np.hypot(xx - (x - r), yy - (y - r)) < far] = -1
+    found = 0
+    while match.max() > threshold:
+        i, j = np.unravel_index(match.argmax(), match.shape)
+        match[np.hypot(xx - j, yy - i) < far] = -1
+        found += 1
+    return found
+
+
+@pytest.mark.parametrize("seed", [0, 3, 7])
+def test_the_hard_family_brings_look_alikes_low_contrast_and_a_target_near_the_edge(seed):
+    kw = dict(seed=seed, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
+    plain, hard = builtin_panel(**kw), builtin_panel(**kw, style="hard")
+    assert hard.name == f"builtin-hard-{seed}" and plain.name == f"builtin-{seed}"
+    assert np.array_equal(hard.image, builtin_panel(**kw, style="hard").image)  # a seed is one panel
+    # The target: 12-16 cm from the right edge (plain: within 3 cm of the centre), 11 cm from the top.
+    w = hard.size_cm[0]
+    assert 12 <= w - hard.target_px[0] / 20 <= 16 and abs(plain.target_px[0] / 20 - w / 2) <= 3
+    assert hard.target_px[1] == plain.target_px[1] == 11 * 20
+    # Three thermostats that look like the target; none on the plain panel.
+    assert _look_alikes(hard, 0.6) == 3 and _look_alikes(plain, 0.5) == 0
+    assert hard.image.std() < 0.7 * plain.image.std()  # halved contrast
+
+
+def test_an_unknown_panel_family_is_refused():
+    with pytest.raises(ConfigError, match="style='shiny' is not a panel family: expected one of plain, hard"):
+        builtin_panel(seed=0, width_px=680, height_px=540, px_per_cm=10.0, cache=False, style="shiny")

@@ -59,6 +59,7 @@ from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
 
+from .config import parse_panel
 from .envs import make_env
 from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
@@ -71,6 +72,7 @@ __all__ = [
     "StoredStateQNet",
     "WindowQNet",
     "make_scene",
+    "make_train_scenes",
     "make_train_env",
     "make_actor",
     "make_exploration",
@@ -85,16 +87,26 @@ __all__ = [
 
 
 # ---------------------------------------------------------------------- env
-def make_scene(cfg) -> PanelScene:
-    """The built-in panel, or the user's photo when ``env.scene.image`` is set, resampled to
-    ``env.scene.px_per_cm`` when that is given."""
+def make_scene(cfg, panel: str | None = None) -> PanelScene:
+    """The built-in panel (``env.scene.seed`` and ``.style``, or ``panel``, ``"STYLE-SEED"``), or the
+    user's photo when ``env.scene.image`` is set, resampled to ``env.scene.px_per_cm`` when that is given."""
     s = cfg.env.scene
     extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
     if s.image is not None:
         scene = PanelScene.from_file(s.image, s.annotation, **extra)
     else:
-        scene = builtin_panel(seed=s.seed, **extra)
+        style, seed = parse_panel(panel) if panel is not None else (str(s.style), s.seed)
+        scene = builtin_panel(seed=seed, style=style, **extra)
     return scene if s.px_per_cm is None else scene.rescaled(s.px_per_cm)
+
+
+def make_train_scenes(cfg, scene: PanelScene) -> PanelScene | list[PanelScene]:
+    """The panels training episodes are drawn on: ``scene`` (the run's :func:`make_scene`), or one
+    per seed of ``env.scene.seeds``, ``scene`` reused where its seed is one of them."""
+    s = cfg.env.scene
+    if not s.seeds:
+        return scene
+    return [scene if k == s.seed else make_scene(cfg, f"{s.style}-{k}") for k in s.seeds]
 
 
 def scenario_overrides(cfg) -> dict:

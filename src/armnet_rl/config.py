@@ -27,9 +27,10 @@ from omegaconf import DictConfig
 from .augment import PRESETS
 from .errors import ConfigError
 from .models import DENSE_ACTIVATIONS, KINDS
+from .panel_drawing import STYLES
 from .task import SCENARIOS
 
-__all__ = ["Choice", "Config", "ConfigError", "register", "validate"]
+__all__ = ["Choice", "Config", "ConfigError", "parse_panel", "register", "validate"]
 
 
 class Choice(str, enum.Enum):
@@ -53,6 +54,7 @@ def _choice(name: str, names) -> type[Choice]:
 # The layers' own lists where they have one, so that a new option is added in one place.
 Scenario = _choice("Scenario", SCENARIOS)
 Augment = _choice("Augment", PRESETS)
+PanelStyle = _choice("PanelStyle", STYLES)
 ActionSet = _choice("ActionSet", ("paper", "fine"))  # fine: Scenario.fine_step_cm, set by the factories
 ModelKind = _choice("ModelKind", KINDS)
 DenseActivation = _choice("DenseActivation", DENSE_ACTIVATIONS)
@@ -68,7 +70,13 @@ Logger = _choice("Logger", ("csv", "tensorboard", "none"))
 class SceneConfig:
     image: Optional[str] = None  # the user's panel photo; None: the built-in panel
     annotation: Optional[str] = None  # YAML with target_px and px_per_cm (needed with image)
-    seed: int = 0  # built-in panel only
+    seed: int = 0  # built-in panel only: the panel of the validation and the final grid
+    # Built-in panel only: plain (the paper's setting) | hard (look-alike thermostats, halved
+    # contrast, uneven light, the target near the right edge; armnet_rl.panel_drawing)
+    style: PanelStyle = PanelStyle.plain
+    # Built-in panel only: train on these panel seeds, one drawn per episode (e.g. [0,1,2,3]);
+    # empty: on `seed` alone. Several need env.scene.px_per_cm (each panel's camera tables).
+    seeds: List[int] = field(default_factory=list)
     pad_px: Optional[int] = None  # None: the annotation's or 2000 px
     # Resample the scene to this scale (px/cm). The varying scenario needs one camera table
     # per view, as large as the padded image: 40 px/cm keeps 21 views at about 1 GB.
@@ -202,6 +210,9 @@ class EvalConfig:
     batch: int = 1024  # starts evaluated together
     augment: Augment = Augment.none  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
+    # Also evaluate on the grid of each of these built-in panels, "STYLE-SEED" (e.g. [plain-8,hard-0]):
+    # panels the run did not train on. eval.json's by_panel, per panel.
+    panels: List[str] = field(default_factory=list)
     # Variable sigma-delta runs: grid starts on which eval.json's learner_gap compares the
     # learner's Q (re-run on the stored window) with the acting policy's, step by step.
     gap_starts: int = 200
@@ -232,6 +243,15 @@ class Config:
     device: str = "cpu"
     resume: bool = False
     progress: bool = True  # tqdm progress bar
+
+
+def parse_panel(name: str) -> tuple[str, int]:
+    """``"hard-3"`` -> ``("hard", 3)``: a built-in panel of ``eval.panels``; raises :class:`ConfigError`."""
+    style, _, seed = str(name).rpartition("-")
+    if style not in STYLES or not seed.isdigit():
+        raise ConfigError(f"eval.panels entry {name!r} is not valid: expected STYLE-SEED with STYLE one of "
+                          f"{', '.join(STYLES)} and SEED a whole number >= 0 (e.g. plain-8, hard-0)")
+    return style, int(seed)
 
 
 def register() -> None:
@@ -351,6 +371,18 @@ def validate(cfg: DictConfig | Config) -> None:
                           "got None, which would build 21 full-resolution camera tables")
     for v in c.eval.views_cm:
         _positive(v, "eval.views_cm[...]")
+    for name in c.eval.panels:
+        parse_panel(name)
+    s = c.env.scene
+    if s.image is not None and (s.style != "plain" or len(s.seeds) or s.seed != 0):
+        raise ConfigError(f"env.scene.seed, .seeds and .style are the built-in panel's: with env.scene.image={s.image!r} "
+                          f"expected seed=0, seeds=[] and style=plain, got seed={s.seed}, seeds={list(s.seeds)}, "
+                          f"style={s.style}")
+    if len(s.seeds) > 1 and s.px_per_cm is None:
+        raise ConfigError(f"env.scene.seeds={list(s.seeds)} needs env.scene.px_per_cm (e.g. 20): got None, which "
+                          f"would build {len(s.seeds)} full-resolution panels and their camera tables (0.6 GB each)")
+    if len(set(s.seeds)) != len(s.seeds):
+        raise ConfigError(f"env.scene.seeds={list(s.seeds)} is not valid: expected each seed once")
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
     if not (isinstance(c.eval.ema_decay, (int, float)) and 0 <= c.eval.ema_decay < 1):

@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
 from .task import grid_starts
 from .files import save_figure
-from .scene import PanelScene
+from .scene import PanelScene, builtin_name
 
 __all__ = ["evaluate", "eval_summary", "fewest_steps", "greedy_episodes", "lattice_limit_cm", "learner_gap", "select_starts", "plot_final_positions"]
 
@@ -224,12 +224,26 @@ def learner_gap(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict
 def evaluate_views(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray) -> dict:
     """The grid evaluation at each view side of ``cfg.eval.views_cm`` (a varying-distance run):
     ``{"<view>": {success_rate, mean_error_cm, ...}}``."""
-    keys = ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_cm", "n_starts", "mean_steps",
-            "step_cm", "synops_exact_per_decision")
     out = {}
     for v in cfg.eval.views_cm:
         r = evaluate(cfg, actor, qnet, scene, starts, view_cm=v)
-        out[f"{v:g}"] = {k: r[k] for k in keys}
+        out[f"{v:g}"] = {k: r[k] for k in _BY_KEYS}
+    return out
+
+
+# What by_view and by_panel keep of each evaluation.
+_BY_KEYS = ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_cm", "n_starts", "mean_steps",
+            "step_cm", "synops_exact_per_decision")
+
+
+def evaluate_panels(cfg, actor, qnet, scenes: dict[str, PanelScene], starts: int | None) -> dict:
+    """The grid evaluation on each of ``scenes`` (``eval.panels``, by name: panels the run did not
+    train on), each on its own grid, subsampled to ``starts`` as the run's: ``{"<name>": {success_rate, ...}}``."""
+    scenario = run_scenario(cfg)
+    out = {}
+    for name, scene in scenes.items():
+        r = evaluate(cfg, actor, qnet, scene, select_starts(grid_starts(scene, scenario), starts))
+        out[name] = {k: r[k] for k in _BY_KEYS}
     return out
 
 
@@ -319,8 +333,10 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
     out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
                threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
                input_threshold=float(input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
-               scene=cfg.env.scene.image or f"builtin-{cfg.env.scene.seed}", augment=cfg.env.augment,
-               eval_augment=cfg.eval.augment)
+               scene=cfg.env.scene.image or builtin_name(cfg.env.scene.seed, str(cfg.env.scene.style)),
+               augment=cfg.env.augment, eval_augment=cfg.eval.augment)
+    if cfg.env.scene.seeds:
+        out["train_scenes"] = [builtin_name(k, str(cfg.env.scene.style)) for k in cfg.env.scene.seeds]
     return out
 
 

@@ -3,20 +3,43 @@
 :func:`draw_panel` draws it for a seed at any size and scale (px/cm), and :func:`target_of` gives
 the thermostat's centre (px) without drawing. :func:`armnet_rl.scene.builtin_panel` caches the
 drawing on disk; bump ``scene.GENERATOR_VERSION`` when the drawing changes.
+
+Two families (``style``), each a panel per seed:
+
+- ``"plain"`` (the default, the paper's setting): the thermostat at the top centre, the only one
+  of its kind, under soft, nearly even light.
+- ``"hard"``: what real panel photos bring and the plain family lacks. The target sits in the top
+  right corner, 12-16 cm from the right edge; three look-alike thermostats (the same box and
+  dial, a grey needle, no LED) are mounted elsewhere, one of them in the top zone, 26-32 cm left
+  of the target; the contrast is halved towards the mean grey; the light falls off by up to 45%
+  across the panel, with a shadow band and a glare spot. A policy trained on plain panels meets
+  these scenes for the first time when it is evaluated on them (README, The panel world).
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-__all__ = ["draw_panel", "target_of"]
+__all__ = ["STYLES", "draw_panel", "target_of"]
+
+STYLES = ("plain", "hard")
 
 
-def target_of(w: int, h: int, ppc: float, seed: int) -> tuple[float, float]:
-    """Centre of the thermostat dial: top centre, shifted a little with the seed."""
+def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
+    """Centre of the thermostat dial (px): top centre, shifted a little with the seed; in the hard
+    family near the top right corner, 12-16 cm from the right edge."""
+    _check_style(style)
     rng = np.random.default_rng([seed, 7])
     dx = rng.uniform(-3.0, 3.0) * ppc
-    return (round(w / 2 + dx), round(min(11.0 * ppc, h * 0.25)))
+    y = round(min(11.0 * ppc, h * 0.25))
+    if style == "hard":
+        return (round(w - (14.0 * ppc + dx * 2 / 3)), y)
+    return (round(w / 2 + dx), y)
+
+
+def _check_style(style: str) -> None:
+    if style not in STYLES:
+        raise ValueError(f"style={style!r} is not a panel family: expected one of {', '.join(STYLES)}")
 
 
 # Colours (RGB) of the parts. Values are picked from photos of real cabinets.
@@ -27,13 +50,15 @@ _RAIL = (185, 188, 192)
 _WIRE_COLORS = [(30, 60, 160), (120, 70, 30), (25, 25, 25), (200, 190, 30), (90, 90, 90), (180, 30, 30)]
 
 
-def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple[float, float]]:
-    """Draw the panel at ``ppc`` px/cm. Parts are laid out in cm, so their look is scale-free.
+def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> tuple[np.ndarray, tuple[float, float]]:
+    """Draw the panel ``[h, w, 3]`` uint8 RGB at ``ppc`` px/cm, and its target (px). Parts are laid
+    out in cm, so their look is scale-free.
 
     The layout gives every region a look of its own (rows differ in device type and colour;
     the left and right halves differ in content), so that a 20 cm or 40 cm view tells the
-    policy where it is, as a real panel does.
+    policy where it is, as a real panel does. ``style="hard"``: see the module's docstring.
     """
+    _check_style(style)
     rng = np.random.default_rng(seed)
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _PLATE
@@ -42,7 +67,7 @@ def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple
         return int(round(v * ppc))
 
     W, H = w / ppc, h / ppc  # panel size in cm
-    target = target_of(w, h, ppc, seed)
+    target = target_of(w, h, ppc, seed, style)
     tx, ty = target[0] / ppc, target[1] / ppc
 
     # Mounting plate: brushed texture in vertical strokes (cheap: one row of noise stretched).
@@ -90,7 +115,7 @@ def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple
     ]
     for r in range(n_rows):
         y0 = row_top + r * row_h
-        style = styles[r % len(styles)]
+        kind = styles[r % len(styles)]
         rail_y = y0 + row_h * 0.42
         cv2.rectangle(img, (P(inner_x0), P(rail_y - 1.75)), (P(inner_x1), P(rail_y + 1.75)), _RAIL, -1)
         for hx in np.arange(inner_x0 + 1.0, inner_x1, 2.5):  # rail slots
@@ -101,13 +126,13 @@ def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple
         col = 0
         while x < inner_x1 - 1.0:
             big = x < split and rng.random() < 0.35
-            dw = style["width"] * (2.5 if big else 1.0) * rng.choice([1.0, 1.0, 2.0])
+            dw = kind["width"] * (2.5 if big else 1.0) * rng.choice([1.0, 1.0, 2.0])
             if x + dw > inner_x1 - 1.0:
                 break
             if rng.random() < 0.08:  # a gap on the rail
                 x += dw
                 continue
-            _device(img, x, y0 + row_h * 0.12, dw, row_h * 0.62, style, P, rng, f"{r + 1}Q{col + 1}")
+            _device(img, x, y0 + row_h * 0.12, dw, row_h * 0.62, kind, P, rng, f"{r + 1}Q{col + 1}")
             for k in range(int(max(1, dw // 1.8))):
                 wx = x + (k + 0.5) * dw / max(1, int(dw // 1.8))
                 color = _WIRE_COLORS[int(rng.integers(len(_WIRE_COLORS)))]
@@ -128,6 +153,9 @@ def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple
     yy = np.linspace(-1, 1, h, dtype=np.float32)[:, None]
     xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :]
     light = 1.0 - 0.10 * (xx * xx + yy * yy) + 0.05 * xx - 0.04 * yy
+    if style == "hard":
+        # Its own random stream, so that the plain family's numbers are drawn as they always were.
+        light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]))
     # Row blocks bound the float32 working memory to a few hundred MB.
     noise_rng = np.random.default_rng([seed, 1])
     block = 512
@@ -137,6 +165,32 @@ def draw_panel(seed: int, w: int, h: int, ppc: float) -> tuple[np.ndarray, tuple
         part += noise_rng.normal(0.0, 3.0, part.shape).astype(np.float32)
         img[r0:r1] = np.clip(part, 0, 255).astype(np.uint8)
     return img, target
+
+
+def _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, rng) -> np.ndarray:
+    """The hard family's edits of a drawn panel (in place): look-alike thermostats and halved
+    contrast. Returns its light field ``[h, w]``: a steep fall-off, a shadow band and a glare spot."""
+    # Look-alikes: one in the top zone, 26-32 cm left of the target (its context, the duct below,
+    # is the target's), two on the device rows.
+    spots = [(tx - rng.uniform(26.0, 32.0), ty)]
+    for _ in range(2):
+        spots.append((rng.uniform(inner_x0 + 6.0, inner_x1 - 6.0), rng.uniform(row_top + 6.0, H - 10.0)))
+    for x, y in spots:
+        _thermostat(img, x, y, P, rng, decoy=True)
+    # Contrast halved towards the mean grey, as a dim or hazy photo has.
+    mean = img.reshape(-1, 3).mean(axis=0).astype(np.float32)
+    for r0 in range(0, img.shape[0], 512):
+        part = img[r0:r0 + 512].astype(np.float32)
+        img[r0:r0 + 512] = np.clip(mean + 0.5 * (part - mean), 0, 255).astype(np.uint8)
+    # Uneven light: 45% darker at the dark side (left or right, per seed), a shadow band across.
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    light = 0.775 + 0.225 * side * xx - 0.05 * yy
+    a = rng.uniform(-0.6, 0.6)
+    band = np.abs(yy * np.cos(a) - xx * np.sin(a) - rng.uniform(-0.5, 0.5))
+    light = light - 0.18 * np.exp(-(band / 0.12) ** 2)
+    gx, gy = rng.uniform(-0.8, 0.8, 2)
+    light = light + 0.35 * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / 0.02)  # glare
+    return light.astype(np.float32)
 
 
 def _screw(img, x, y, r, rng):
@@ -157,8 +211,9 @@ def _duct(img, x0, y0, x1, y1, P, horizontal=True):
         cv2.rectangle(img, (x, y1 - (y1 - y0) // 3), (x + max(1, step // 3), y1), (90, 92, 90), -1)
 
 
-def _thermostat(img, tx, ty, P, rng):
-    """The target: a white box with a round dial centred on the keypoint."""
+def _thermostat(img, tx, ty, P, rng, decoy: bool = False):
+    """The target: a white box with a round dial centred on the keypoint. ``decoy``: a look-alike,
+    the same box and dial with a grey needle at another angle and no LED."""
     cv2.rectangle(img, (P(tx - 5), P(ty - 5)), (P(tx + 5), P(ty + 5)), (242, 242, 238), -1)
     cv2.rectangle(img, (P(tx - 5), P(ty - 5)), (P(tx + 5), P(ty + 5)), (150, 150, 150), max(1, P(0.15)))
     cv2.circle(img, (P(tx), P(ty)), P(3.6), (45, 45, 50), -1)
@@ -168,6 +223,11 @@ def _thermostat(img, tx, ty, P, rng):
         x0, y0 = tx + 3.0 * np.cos(a), ty + 3.0 * np.sin(a)
         x1, y1 = tx + 3.5 * np.cos(a), ty + 3.5 * np.sin(a)
         cv2.line(img, (P(x0), P(y0)), (P(x1), P(y1)), (240, 240, 240), max(1, P(0.12)))
+    if decoy:
+        a = rng.uniform(0, 2 * np.pi)
+        cv2.line(img, (P(tx), P(ty)), (P(tx + 2.5 * np.cos(a)), P(ty + 2.5 * np.sin(a))), (90, 90, 95), max(1, P(0.35)))
+        cv2.circle(img, (P(tx), P(ty)), P(0.6), (90, 90, 95), -1)
+        return
     cv2.line(img, (P(tx), P(ty)), (P(tx + 2.0), P(ty - 1.6)), (200, 30, 30), max(1, P(0.35)))
     cv2.circle(img, (P(tx), P(ty)), P(0.6), (200, 30, 30), -1)
     cv2.circle(img, (P(tx + 3.8), P(ty + 4.0)), P(0.4), (40, 200, 60), -1)  # power LED

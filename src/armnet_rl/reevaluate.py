@@ -12,8 +12,9 @@ from .cli import _one_line
 from .config import Config, validate
 from .task import grid_starts
 from .errors import ConfigError, RunError
-from .evaluation import eval_summary, evaluate, evaluate_views, select_starts
+from .evaluation import eval_summary, evaluate, evaluate_panels, evaluate_views, select_starts
 from .files import copy_file, save_torch, save_yaml, write_json
+from .scene import builtin_name
 from .overrides import apply_overrides, split_args
 
 
@@ -36,7 +37,7 @@ def load_run(run: Path, overrides: list[str] | None = None):
     elif best.is_file() and saved.is_file():
         # A shipped policy (ship_policy): the config and the selected weights, no training state.
         config = OmegaConf.load(saved)
-        payload = {"frames": int(_load(best).get("frames", 0)), "model": None}
+        payload = {"frames": int(_load(best).get("frames", 0)), "model": None, "config": config}
     else:
         raise RunError(f"run={str(run)!r} is not a run directory: it has no checkpoints/last.pt "
                        "(nor a shipped policy's checkpoints/best.pt and .hydra/config.yaml)")
@@ -106,7 +107,15 @@ def reevaluate(argv: list[str]) -> dict:
     if cfg.eval.views_cm:
         with torch.no_grad():
             summary["by_view"] = evaluate_views(cfg, actor, qnet, scene, starts)
+    if cfg.eval.panels:
+        with torch.no_grad():
+            scenes = {name: A.make_scene(cfg, name) for name in cfg.eval.panels}
+            summary["by_panel"] = evaluate_panels(cfg, actor, qnet, scenes, cfg.eval.starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"
-    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}.json", summary)
+    # Another panel than the run's gets its own file, so that one evaluation does not overwrite another's.
+    trained_on = OmegaConf.merge(OmegaConf.structured(Config), payload["config"]).env.scene
+    s = cfg.env.scene
+    other = "" if (s.seed, s.style) == (trained_on.seed, trained_on.style) else f"_{builtin_name(s.seed, str(s.style))}"
+    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}{other}.json", summary)
     return summary

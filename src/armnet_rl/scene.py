@@ -25,9 +25,9 @@ import yaml
 
 from .errors import ConfigError, MissingFileError
 from .files import atomic_path
-from .panel_drawing import draw_panel, target_of
+from .panel_drawing import STYLES, draw_panel, target_of
 
-__all__ = ["PanelScene", "builtin_panel", "default_cache_dir", "read_image"]
+__all__ = ["PanelScene", "builtin_name", "builtin_panel", "default_cache_dir", "read_image"]
 
 #: Bump when the drawing code changes, so that stale cached panels are not reused.
 GENERATOR_VERSION = 1
@@ -238,6 +238,11 @@ def default_cache_dir() -> Path:
     return Path(platformdirs.user_cache_dir("armnet_rl"))
 
 
+def builtin_name(seed: int, style: str = "plain") -> str:
+    """The built-in panel's label: ``builtin-3`` (plain family), ``builtin-hard-3``."""
+    return f"builtin-{seed}" if style == "plain" else f"builtin-{style}-{seed}"
+
+
 @functools.lru_cache(maxsize=4)
 def builtin_panel(
     seed: int = 0,
@@ -248,6 +253,7 @@ def builtin_panel(
     pad_color: tuple[int, int, int] = DEFAULT_PAD_COLOR,
     cache: bool = True,
     cache_dir: str | os.PathLike | None = None,
+    style: str = "plain",
 ) -> PanelScene:
     """The built-in electrical panel, drawn procedurally and cached on disk.
 
@@ -260,13 +266,18 @@ def builtin_panel(
         width_px, height_px: image size; the default is the paper's stitched photo.
         px_per_cm: scale; all parts are drawn in cm, so a smaller scale gives a smaller
             image of the same panel when width/height are scaled alike.
+        style: the family, ``"plain"`` (the paper's setting) or ``"hard"`` (look-alike parts,
+            low contrast, uneven light, the target near the edge; :mod:`armnet_rl.panel_drawing`).
     """
+    if style not in STYLES:
+        raise ConfigError(f"style={style!r} is not a panel family: expected one of {', '.join(STYLES)}")
     for name, v in (("width_px", width_px), ("height_px", height_px)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 200:
             raise ConfigError(f"{name} must be an integer >= 200, got {v!r}")
     px_per_cm = _positive_number(px_per_cm, "px_per_cm")
-    key = f"v{GENERATOR_VERSION}-s{seed}-{width_px}x{height_px}-{px_per_cm:g}"
-    name = f"builtin-{seed}"
+    family = "" if style == "plain" else f"{style}-"
+    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}"
+    name = builtin_name(seed, style)
     image = None
     path = None
     if cache:
@@ -281,10 +292,10 @@ def builtin_panel(
             except (OSError, ValueError):
                 image = None
     if image is None:
-        image, target = draw_panel(seed, width_px, height_px, px_per_cm)
+        image, target = draw_panel(seed, width_px, height_px, px_per_cm, style)
         if path is not None:
             _save_atomic(path, image)
-    target = target_of(width_px, height_px, px_per_cm, seed)
+    target = target_of(width_px, height_px, px_per_cm, seed, style)
     return PanelScene(np.ascontiguousarray(image), px_per_cm, target, pad_px, pad_color, name=name)
 
 

@@ -212,9 +212,29 @@ class PanelTask:
     distance outside it, down to ``-final_reward_scale``.
     """
 
-    def __init__(self, scene: PanelScene, scenario: Scenario, num_envs: int, camera: Camera | list[Camera],
-                 start="random", faults: CameraFaults = PRESETS["none"]):
-        """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order."""
+    def __init__(self, scene: PanelScene | list[PanelScene], scenario: Scenario, num_envs: int,
+                 camera: Camera | list[Camera], start="random", faults: CameraFaults = PRESETS["none"]):
+        """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order.
+
+        ``scene``: the panel, or several panels of one size and scale (training on several seeds of
+        the built-in panel): each episode then draws its panel, and ``camera`` is one list of
+        cameras per panel. Starts and grid are the first panel's; a random start is drawn outside
+        every panel's success radius."""
+        scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene]
+        if len(scenes) > 1:
+            sizes = {(s.size_px, s.px_per_cm) for s in scenes}
+            if len(sizes) > 1:
+                raise ConfigError(f"panels trained on together must share one size and scale: got "
+                                  f"{', '.join(f'{w} x {h} px at {c:g} px/cm' for (w, h), c in sorted(sizes))}")
+            if not (isinstance(camera, (list, tuple)) and len(camera) == len(scenes)):
+                raise ConfigError(f"{len(scenes)} panels need one list of cameras each")
+            self.scene_cameras = [list(c) if isinstance(c, (list, tuple)) else [c] for c in camera]
+            if isinstance(start, RandomStarts) and start.near_fraction > 0:
+                raise ConfigError("near starts (env.near_starts > 0) need one panel: its target is where they are drawn")
+        else:
+            self.scene_cameras = [list(camera) if isinstance(camera, (list, tuple)) else [camera]]
+        scene = scenes[0]
+        self.scenes = scenes
         self.faults = faults
         self.start_list = None
         self.random_starts = start if isinstance(start, RandomStarts) else RandomStarts()
@@ -231,10 +251,11 @@ class PanelTask:
                               f"got {start!r}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        self.cameras = list(camera) if isinstance(camera, (list, tuple)) else [camera]
+        self.cameras = self.scene_cameras[0]  # the first panel's, one per view
         views = scenario.views_cm or (scenario.view_cm,)
-        if len(self.cameras) != len(views):
-            raise ConfigError(f"{len(self.cameras)} cameras for {len(views)} views: expected one per view of {views}")
+        for cameras in self.scene_cameras:
+            if len(cameras) != len(views):
+                raise ConfigError(f"{len(cameras)} cameras for {len(views)} views: expected one per view of {views}")
         self.camera = self.cameras[-1]
         self.scene, self.scenario, self.start = scene, scenario, start
         self.num_envs = num_envs
@@ -246,11 +267,13 @@ class PanelTask:
         self.views_cm = np.asarray(views, dtype=np.float64)
         self.view = np.zeros(num_envs, dtype=np.int64)  # each env's view index
         self.target = np.asarray(scene.target_px, dtype=np.float64)
+        self.targets = np.array([s.target_px for s in scenes], dtype=np.float64)  # [P, 2] px, one per panel
+        self.panel = np.zeros(num_envs, dtype=np.int64)  # each env's panel index
         if start == "random":
             # Random starts are drawn outside the success radius: some pixel of the panel must be.
             w, h = scene.size_px
             corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], dtype=np.float64)
-            farthest = np.hypot(*(corners - self.target).T).max()
+            farthest = min(np.hypot(*(corners - t).T).max() for t in self.targets)
             if farthest < self.view_radius_px.max():
                 raise ConfigError(
                     f"every point of the {w} x {h} px panel lies within the success radius "
@@ -280,8 +303,13 @@ class PanelTask:
         return self.view_radius_px[self.view]
 
     def distance_px(self, positions: np.ndarray | None = None) -> np.ndarray:
-        p = self.positions if positions is None else positions
-        return np.hypot(p[:, 0] - self.target[0], p[:, 1] - self.target[1])
+        """Each env's distance ``[N]`` px to its panel's target; for given ``positions`` ``[M, 2]``,
+        the distance to the nearest of the panels' targets."""
+        if positions is None:
+            t = self.target if len(self.scenes) == 1 else self.targets[self.panel]
+            return np.hypot(self.positions[:, 0] - t[..., 0], self.positions[:, 1] - t[..., 1])
+        d = [np.hypot(positions[:, 0] - t[0], positions[:, 1] - t[1]) for t in self.targets]
+        return d[0] if len(d) == 1 else np.min(d, axis=0)
 
     def on_panel(self, positions: np.ndarray) -> np.ndarray:
         w, h = self.scene.size_px
@@ -292,13 +320,13 @@ class PanelTask:
         positions = self.positions
         if self.faults.any:
             positions = positions + rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
-        if len(self.cameras) == 1:
+        if len(self.cameras) == 1 and len(self.scenes) == 1:
             obs = self.camera.observe(positions)
         else:
             obs = np.empty((self.num_envs, *self.camera.shape), np.uint8)
-            for v in np.unique(self.view):
-                at = self.view == v
-                obs[at] = self.cameras[v].observe(positions[at])
+            for k, v in set(zip(self.panel.tolist(), self.view.tolist())):
+                at = (self.panel == k) & (self.view == v)
+                obs[at] = self.scene_cameras[k][v].observe(positions[at])
         return apply(obs, self.faults, self.gains, self.moves, rng) if self.faults.any else obs
 
     def info(self) -> dict[str, np.ndarray]:
@@ -343,11 +371,16 @@ class PanelTask:
         return out
 
     def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None) -> None:
-        """Start new episodes where ``mask`` is True; with several views, ``rng`` draws each one's view."""
+        """Start new episodes where ``mask`` is True; with several views or panels, ``rng`` draws
+        each one's view, then its panel."""
         if len(self.views_cm) > 1:
             if rng is None:
                 raise ValueError("a scenario with views_cm draws a view per episode: reset needs an rng")
             self.view[mask] = rng.integers(0, len(self.views_cm), int(np.sum(mask)))
+        if len(self.scenes) > 1:
+            if rng is None:
+                raise ValueError("a task on several panels draws one per episode: reset needs an rng")
+            self.panel[mask] = rng.integers(0, len(self.scenes), int(np.sum(mask)))
         self.positions[mask] = starts
         self.steps[mask] = 0
         self.moves[mask] = -1
@@ -388,8 +421,13 @@ def build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overri
     scenario = scenario_from(scenario, **scenario_overrides)
     if scene is None:
         scene = builtin_panel()
-    elif not isinstance(scene, PanelScene):
-        raise ConfigError(f"scene must be a PanelScene or None (the built-in panel), got {type(scene).__name__}")
+    scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene]
+    for s in scenes:
+        if not isinstance(s, PanelScene):
+            raise ConfigError(f"scene must be a PanelScene, a list of them or None (the built-in panel), "
+                              f"got {type(s).__name__}")
     views = scenario.views_cm or (scenario.view_cm,)
-    cameras = [Camera(scene, v, out_size=obs_size, grey=grey) for v in views]
-    return PanelTask(scene, scenario, num_envs, cameras, start=start, faults=augment)
+    cameras = [[Camera(s, v, out_size=obs_size, grey=grey) for v in views] for s in scenes]
+    if len(scenes) == 1:
+        scenes, cameras = scenes[0], cameras[0]
+    return PanelTask(scenes, scenario, num_envs, cameras, start=start, faults=augment)

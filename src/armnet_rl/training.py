@@ -31,7 +31,7 @@ from .checkpoints import load_checkpoint, restore, save_checkpoint
 from .config import validate
 from .task import grid_starts
 from .errors import ConfigError, DivergedError
-from .evaluation import eval_summary, evaluate, evaluate_views, learner_gap, plot_final_positions, select_starts
+from .evaluation import eval_summary, evaluate, evaluate_panels, evaluate_views, learner_gap, plot_final_positions, select_starts
 from .files import save_torch, save_yaml, write_json
 from .metrics import Metrics, batch_metrics
 
@@ -66,7 +66,7 @@ def build(cfg, run_dir: Path) -> Parts:
     """All parts of a run, from its config."""
     seed_everything(cfg.seed)
     scene = A.make_scene(cfg)
-    env = A.make_train_env(cfg, scene, seed=cfg.seed)
+    env = A.make_train_env(cfg, A.make_train_scenes(cfg, scene), seed=cfg.seed)
     actor, qnet = A.make_actor(cfg, env.action_spec)
     policy, egreedy = A.make_exploration(cfg, actor, env.action_spec)
     collector = A.make_collector(cfg, env, policy)
@@ -264,6 +264,9 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     summary["buffer_bytes_per_transition"] = p.agent.bytes_per_transition()
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
+    if cfg.eval.panels:
+        scenes = {name: A.make_scene(cfg, name) for name in cfg.eval.panels}
+        summary["by_panel"] = evaluate_panels(cfg, p.actor, p.qnet, scenes, cfg.eval.starts)
     if A.is_stateful(cfg):
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)
