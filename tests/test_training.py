@@ -201,11 +201,12 @@ def _cli(*args, timeout=300):
         (["+train.frmes=10"], "train.frmes is not a config key: train has frames"),
         (["seq=bogus"], "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable"),
         (["env.scene.style=shiny"], "expected one of [plain, hard]"),
-        (["env.scene.seeds=[0,1]"], "env.scene.seeds=[0, 1] needs env.scene.px_per_cm (e.g. 20): got None"),
-        (["env.scene.seeds=[0,1,0]", "env.scene.px_per_cm=20"], "expected each seed once"),
-        (["eval.panels=[hard-1,shiny-3]"], "eval.panels entry 'shiny-3' is not valid: expected STYLE-SEED"),
+        (["env.scene.panels=[plain-0:2]"], "env.scene.panels=['plain-0:2'] needs env.scene.px_per_cm (e.g. 20): got None"),
+        (["env.scene.panels=[plain-0:3,plain-1]", "env.scene.px_per_cm=20"], "expected each panel once"),
+        (["eval.panels=[hard-1,shiny-3]"], "eval.panels entry 'shiny-3' is not valid: expected STYLE-SEED or STYLE-FROM:TO"),
+        (["eval.panels=[hard-3:3]"], "eval.panels entry 'hard-3:3' is not valid"),
         (["env.scene.image=a.jpg", "env.scene.annotation=a.yaml", "env.scene.style=hard"],
-         "env.scene.seed, .seeds and .style are the built-in panel's"),
+         "env.scene.seed, .style and .panels are the built-in panel's"),
     ],
 )
 def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):
@@ -251,14 +252,14 @@ def test_varying_distance_run_is_evaluated_at_each_view(tmp_path, photo):
 
 
 def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path):
-    """env.scene.seeds: episodes drawn on several built-in panels; eval.panels: the grid of each
+    """env.scene.panels: episodes drawn on several built-in panels; eval.panels: the grid of each
     held-out panel in eval.json; evaluate.py on another panel writes its own file."""
     run = tmp_path / "run"
-    r = _cli("train.py", "model=ann", "env.scene.seeds=[0,1]", "env.scene.px_per_cm=10", "eval.panels=[plain-2,hard-0]",
+    r = _cli("train.py", "model=ann", "env.scene.panels=[plain-0:2]", "env.scene.px_per_cm=10", "eval.panels=[plain-2,hard-0]",
              "train.frames=160", *SMALL, f"hydra.run.dir={run}")
     assert r.returncode == 0, r.stderr[-2000:]
     ev = json.loads((run / "eval.json").read_text())
-    assert ev["scene"] == "builtin-0" and ev["train_scenes"] == ["builtin-0", "builtin-1"]
+    assert ev["scene"] == "builtin-0" and ev["train_panels"] == ["plain-0", "plain-1"]
     assert set(ev["by_panel"]) == {"plain-2", "hard-0"}
     assert all(v["n_starts"] == 24 for v in ev["by_panel"].values())
     # Each panel on its own grid: the hard panel's target is elsewhere, so its lattice limit is too.

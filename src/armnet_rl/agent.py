@@ -59,7 +59,7 @@ from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from .config import parse_panel
+from .config import panels, parse_panel
 from .envs import make_env
 from .errors import DivergedError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
@@ -102,11 +102,13 @@ def make_scene(cfg, panel: str | None = None) -> PanelScene:
 
 def make_train_scenes(cfg, scene: PanelScene) -> PanelScene | list[PanelScene]:
     """The panels training episodes are drawn on: ``scene`` (the run's :func:`make_scene`), or one
-    per seed of ``env.scene.seeds``, ``scene`` reused where its seed is one of them."""
+    per entry of ``env.scene.panels``, ``scene`` reused where it is one of them."""
     s = cfg.env.scene
-    if not s.seeds:
+    names = panels(s.panels, "env.scene.panels")
+    if not names:
         return scene
-    return [scene if k == s.seed else make_scene(cfg, f"{s.style}-{k}") for k in s.seeds]
+    own = f"{s.style}-{s.seed}"
+    return [scene if name == own else make_scene(cfg, name) for name in names]
 
 
 def scenario_overrides(cfg) -> dict:

@@ -30,7 +30,7 @@ from .models import DENSE_ACTIVATIONS, KINDS
 from .panel_drawing import STYLES
 from .task import SCENARIOS
 
-__all__ = ["Choice", "Config", "ConfigError", "parse_panel", "register", "validate"]
+__all__ = ["Choice", "Config", "ConfigError", "panels", "parse_panel", "register", "validate"]
 
 
 class Choice(str, enum.Enum):
@@ -74,9 +74,10 @@ class SceneConfig:
     # Built-in panel only: plain (the paper's setting) | hard (look-alike thermostats, halved
     # contrast, uneven light, the target near the right edge; armnet_rl.panel_drawing)
     style: PanelStyle = PanelStyle.plain
-    # Built-in panel only: train on these panel seeds, one drawn per episode (e.g. [0,1,2,3]);
-    # empty: on `seed` alone. Several need env.scene.px_per_cm (each panel's camera tables).
-    seeds: List[int] = field(default_factory=list)
+    # Built-in panel only: train on these panels, one drawn per episode, each "STYLE-SEED" or a range
+    # "STYLE-A:B" (seeds A to B-1), e.g. [plain-0:8] or [plain-0:4,hard-0:4]; empty: on `seed` and
+    # `style` alone. Several need env.scene.px_per_cm (each panel's camera tables).
+    panels: List[str] = field(default_factory=list)
     pad_px: Optional[int] = None  # None: the annotation's or 2000 px
     # Resample the scene to this scale (px/cm). The varying scenario needs one camera table
     # per view, as large as the padded image: 40 px/cm keeps 21 views at about 1 GB.
@@ -210,8 +211,8 @@ class EvalConfig:
     batch: int = 1024  # starts evaluated together
     augment: Augment = Augment.none  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
-    # Also evaluate on the grid of each of these built-in panels, "STYLE-SEED" (e.g. [plain-8,hard-0]):
-    # panels the run did not train on. eval.json's by_panel, per panel.
+    # Also evaluate on the grid of each of these built-in panels, "STYLE-SEED" or "STYLE-A:B" as
+    # env.scene.panels (e.g. [plain-8:11,hard-0]): panels the run did not train on. eval.json's by_panel.
     panels: List[str] = field(default_factory=list)
     # Variable sigma-delta runs: grid starts on which eval.json's learner_gap compares the
     # learner's Q (re-run on the stored window) with the acting policy's, step by step.
@@ -245,12 +246,24 @@ class Config:
     progress: bool = True  # tqdm progress bar
 
 
+def panels(names, key: str = "eval.panels") -> list[str]:
+    """Built-in panels named in ``env.scene.panels`` or ``eval.panels``, one ``"STYLE-SEED"`` each:
+    ``["plain-0:3", "hard-5"]`` -> ``["plain-0", "plain-1", "plain-2", "hard-5"]``. Raises
+    :class:`ConfigError` naming ``key`` and the bad entry."""
+    out = []
+    for name in names:
+        style, _, seeds = str(name).rpartition("-")
+        lo, colon, hi = seeds.partition(":")
+        if style not in STYLES or not lo.isdigit() or (colon and not (hi.isdigit() and int(hi) > int(lo))):
+            raise ConfigError(f"{key} entry {name!r} is not valid: expected STYLE-SEED or STYLE-FROM:TO with STYLE one "
+                              f"of {', '.join(STYLES)} and whole seeds, FROM < TO (e.g. plain-8, hard-0:4)")
+        out += [f"{style}-{k}" for k in (range(int(lo), int(hi)) if colon else [int(lo)])]
+    return out
+
+
 def parse_panel(name: str) -> tuple[str, int]:
-    """``"hard-3"`` -> ``("hard", 3)``: a built-in panel of ``eval.panels``; raises :class:`ConfigError`."""
-    style, _, seed = str(name).rpartition("-")
-    if style not in STYLES or not seed.isdigit():
-        raise ConfigError(f"eval.panels entry {name!r} is not valid: expected STYLE-SEED with STYLE one of "
-                          f"{', '.join(STYLES)} and SEED a whole number >= 0 (e.g. plain-8, hard-0)")
+    """``"hard-3"`` -> ``("hard", 3)``: one built-in panel, as :func:`panels` names it."""
+    style, _, seed = panels([name])[0].rpartition("-")
     return style, int(seed)
 
 
@@ -371,18 +384,18 @@ def validate(cfg: DictConfig | Config) -> None:
                           "got None, which would build 21 full-resolution camera tables")
     for v in c.eval.views_cm:
         _positive(v, "eval.views_cm[...]")
-    for name in c.eval.panels:
-        parse_panel(name)
+    panels(c.eval.panels, "eval.panels")
     s = c.env.scene
-    if s.image is not None and (s.style != "plain" or len(s.seeds) or s.seed != 0):
-        raise ConfigError(f"env.scene.seed, .seeds and .style are the built-in panel's: with env.scene.image={s.image!r} "
-                          f"expected seed=0, seeds=[] and style=plain, got seed={s.seed}, seeds={list(s.seeds)}, "
-                          f"style={s.style}")
-    if len(s.seeds) > 1 and s.px_per_cm is None:
-        raise ConfigError(f"env.scene.seeds={list(s.seeds)} needs env.scene.px_per_cm (e.g. 20): got None, which "
-                          f"would build {len(s.seeds)} full-resolution panels and their camera tables (0.6 GB each)")
-    if len(set(s.seeds)) != len(s.seeds):
-        raise ConfigError(f"env.scene.seeds={list(s.seeds)} is not valid: expected each seed once")
+    train = panels(s.panels, "env.scene.panels")
+    if s.image is not None and (s.style != "plain" or train or s.seed != 0):
+        raise ConfigError(f"env.scene.seed, .style and .panels are the built-in panel's: with env.scene.image={s.image!r} "
+                          f"expected seed=0, style=plain and panels=[], got seed={s.seed}, style={s.style}, "
+                          f"panels={list(s.panels)}")
+    if len(train) > 1 and s.px_per_cm is None:
+        raise ConfigError(f"env.scene.panels={list(s.panels)} needs env.scene.px_per_cm (e.g. 20): got None, which "
+                          f"would build {len(train)} full-resolution panels and their camera tables (0.6 GB each)")
+    if len(set(train)) != len(train):
+        raise ConfigError(f"env.scene.panels={list(s.panels)} is not valid: expected each panel once")
     if c.eval.starts is not None:
         _positive(c.eval.starts, "eval.starts")
     if not (isinstance(c.eval.ema_decay, (int, float)) and 0 <= c.eval.ema_decay < 1):

@@ -18,6 +18,7 @@ import torch
 from matplotlib.figure import Figure
 
 from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
+from .config import panels
 from .task import grid_starts
 from .files import save_figure
 from .scene import PanelScene, builtin_name
@@ -335,8 +336,8 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
                input_threshold=float(input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
                scene=cfg.env.scene.image or builtin_name(cfg.env.scene.seed, str(cfg.env.scene.style)),
                augment=cfg.env.augment, eval_augment=cfg.eval.augment)
-    if cfg.env.scene.seeds:
-        out["train_scenes"] = [builtin_name(k, str(cfg.env.scene.style)) for k in cfg.env.scene.seeds]
+    if cfg.env.scene.panels:
+        out["train_panels"] = panels(cfg.env.scene.panels, "env.scene.panels")
     return out
 
 

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 from . import agent as A
 from .checkpoints import last_weights, load_checkpoint
 from .cli import _one_line
-from .config import Config, validate
+from .config import Config, panels, validate
 from .task import grid_starts
 from .errors import ConfigError, RunError
 from .evaluation import eval_summary, evaluate, evaluate_panels, evaluate_views, select_starts
@@ -109,7 +109,7 @@ def reevaluate(argv: list[str]) -> dict:
             summary["by_view"] = evaluate_views(cfg, actor, qnet, scene, starts)
     if cfg.eval.panels:
         with torch.no_grad():
-            scenes = {name: A.make_scene(cfg, name) for name in cfg.eval.panels}
+            scenes = {name: A.make_scene(cfg, name) for name in panels(cfg.eval.panels)}
             summary["by_panel"] = evaluate_panels(cfg, actor, qnet, scenes, cfg.eval.starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"

@@ -28,7 +28,7 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 from . import agent as A
 from .camera import Camera
 from .checkpoints import load_checkpoint, restore, save_checkpoint
-from .config import validate
+from .config import panels, validate
 from .task import grid_starts
 from .errors import ConfigError, DivergedError
 from .evaluation import eval_summary, evaluate, evaluate_panels, evaluate_views, learner_gap, plot_final_positions, select_starts
@@ -265,7 +265,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
     if cfg.eval.panels:
-        scenes = {name: A.make_scene(cfg, name) for name in cfg.eval.panels}
+        scenes = {name: A.make_scene(cfg, name) for name in panels(cfg.eval.panels)}
         summary["by_panel"] = evaluate_panels(cfg, p.actor, p.qnet, scenes, cfg.eval.starts)
     if A.is_stateful(cfg):
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
