@@ -47,7 +47,7 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
 
 @pytest.mark.parametrize("argv, message", [
     (["paper", "only=nope", "dry_run=true"], "unknown row 'nope' of suite 'paper'"),
-    (["papers"], "the suite is 'papers': expected one of paper, sparsity first"),
+    (["papers"], "the suite is 'papers': expected one of panels, paper, sparsity first"),
     ([], "the suite is missing"),
     (["paper", "--jobs", "2"], "argument '--jobs' is not valid: expected key=value"),
     (["paper", "seeds=0,x"], "seeds='0,x' is not valid: expected comma-separated integers"),
@@ -70,3 +70,16 @@ def test_a_finished_run_keeps_its_weights_not_its_replay_buffer(tmp_path):
     row = X.Row("r", "paper_far", "a row")
     assert X._finished(SimpleNamespace(returncode=0), io.StringIO(), row, 0, tmp_path, 0.0) == 0
     assert sorted(p.name for p in ck.iterdir()) == ["best.pt", "last.pt"]
+
+
+def test_the_held_out_panels_table_has_one_column_per_panel_and_names_the_training_panels():
+    row = X.Row("mixed", "paper_far_ann", "mixed")
+    one = {"success_rate": 0.9, "mean_error_cm": 2.0}
+    runs = [{"seed": 0, "scene": "builtin-0", "success_rate": 0.995, "mean_error_cm": 1.8,
+             "train_panels": ["plain-0", "hard-0"], "by_panel": {"plain-8": one, "hard-8": {**one, "success_rate": 0.05}}},
+            {"seed": 1, "scene": "builtin-hard-0", "success_rate": 1.0, "mean_error_cm": 1.7, "by_panel": {"hard-9": one}}]
+    lines = X.panels_table([{"row": row, "results": runs}]).splitlines()
+    assert lines[0] == "| row | trained on | seed | own grid | plain-8 | hard-8 | hard-9 |"
+    assert lines[2] == "| mixed | plain-0, hard-0 | 0 | 99.50%, 1.80 cm | 90.00%, 2.00 cm | 5.00%, 2.00 cm |  |"
+    assert lines[3] == "| mixed | hard-0 | 1 | 100.00%, 1.70 cm |  |  | 90.00%, 2.00 cm |"
+    assert X.panels_table([{"row": row, "results": [{"seed": 0}]}]) == ""

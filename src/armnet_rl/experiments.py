@@ -66,6 +66,7 @@ SEEDS = (0, 1, 2)
 # and the chosen sparsity recipe (synops loss 0.25 with learnt thresholds).
 _STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
 _L1 = ("loss.synops_weight=0.25", "model.learnable_threshold=true")
+_HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
 SUITES: dict[str, list[Row]] = {
     "paper": [
         Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
@@ -137,6 +138,25 @@ SUITES: dict[str, list[Row]] = {
         Row("fixed_mc_l1", "paper_far",
             "far, fixed 5 frames, motion-compensated, synops loss 0.25, learnt thresholds",
             overrides=("model.motion_compensation=true",) + _L1),
+    ],
+    # Issue #13: panels the policy has not seen. Every row is also evaluated on the grids of
+    # panels no row trains on: seeds 8-10 of the plain family and of the hard one (look-alike
+    # thermostats, halved contrast, uneven light, the target near the right edge). 20 px/cm
+    # keeps each training panel's camera tables at about 10 MB.
+    "panels": [
+        Row("ann_plain1", "paper_far_ann", "far, ANN, trained on one plain panel (seed 0)", overrides=_HELD_OUT),
+        Row("ann_plain8", "paper_far_ann", "far, ANN, trained on 8 plain panels (seeds 0-7)",
+            overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]",)),
+        Row("ann_plain8_faults", "paper_far_ann", "far, ANN, trained on 8 plain panels with camera faults",
+            overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]", "env.augment=faults")),
+        Row("ann_hard8", "paper_far_ann", "far, ANN, trained on 8 hard panels (seeds 0-7)",
+            overrides=_HELD_OUT + ("env.scene.style=hard", "env.scene.panels=[hard-0:8]")),
+        Row("ann_mixed8", "paper_far_ann", "far, ANN, trained on 4 plain and 4 hard panels",
+            overrides=_HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]",)),
+        Row("robot_l1_plain1", "robot_far", "far, robot mode, sparse recipe, trained on one plain panel (seed 0)",
+            overrides=_STORED_MC + _L1 + _HELD_OUT),
+        Row("robot_l1_mixed8", "robot_far", "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels",
+            overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]",)),
     ],
 }
 
@@ -419,6 +439,23 @@ def views_table(stats: list[dict]) -> str:
     return "\n".join([head, "|" + "---|" * 8, *lines]) + "\n"
 
 
+def panels_table(stats: list[dict]) -> str:
+    """Rows evaluated on held-out panels (``eval.panels``): centred and mean error on each, per run."""
+    runs = [(s["row"], r) for s in stats for r in s["results"] if r.get("by_panel")]
+    if not runs:
+        return ""
+    names = list(dict.fromkeys(k for _, r in runs for k in r["by_panel"]))
+    head = "| row | trained on | seed | own grid | " + " | ".join(names) + " |"
+    lines = [head, "|" + "---|" * (4 + len(names))]
+    for row, r in runs:
+        cells = [f"{r['by_panel'][n]['success_rate']:.2%}, {r['by_panel'][n]['mean_error_cm']:.2f} cm"
+                 if n in r["by_panel"] else "" for n in names]
+        trained = ", ".join(r.get("train_panels") or [r["scene"].removeprefix("builtin-")])
+        lines.append(f"| {row.name} | {trained} | {r['seed']} | {r['success_rate']:.2%}, {r['mean_error_cm']:.2f} cm | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     """Grid centred against synops per decision (first frames included), one point per run, with
     the ANN's MACs and a tenth of them as lines: the accuracy-cost curve."""
@@ -554,6 +591,9 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     if by_view:
         text += ["One policy for all distances: the varying-distance rows on the grid at single view sides.", "",
                  by_view]
+    by_panel = panels_table(stats)
+    if by_panel:
+        text += [_PANELS_NOTE, "", by_panel]
     if pareto:
         fig_lines.insert(0, f"![accuracy against cost](figures/{pareto.name})")
         text += ["Synaptic operations per decision by the layer that receives them:", "", layers_table(stats),
@@ -567,8 +607,14 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     write_text(path, "\n".join(text) + "\n")
     if readme is not None and readme.is_file():
         extra = ["Camera faults and the robot protocol (simulated), sigma-delta ArmNet in variable mode:", "", robot] if robot else []
+        extra += [_PANELS_NOTE, "", by_panel] if by_panel else []
         _into_readme(readme, suite, md_table, fig_lines[:1], extra)
     return path
+
+
+_PANELS_NOTE = ("Held-out panels: each run on the full grid of panels it did not train on (centred, mean error; "
+                "`by_panel` in eval.json). The own grid is the run's `env.scene.seed` panel (hard-0 for the row "
+                "trained on hard panels); every panel is read at 20 px/cm.")
 
 
 def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str], extra: list[str] = ()) -> None:
