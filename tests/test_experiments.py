@@ -76,10 +76,10 @@ def test_the_held_out_panels_table_has_one_column_per_panel_and_names_the_traini
     row = X.Row("mixed", "paper_far_ann", "mixed")
     one = {"success_rate": 0.9, "mean_error_cm": 2.0}
     runs = [{"seed": 0, "scene": "builtin-0", "success_rate": 0.995, "mean_error_cm": 1.8,
-             "train_panels": ["plain-0", "hard-0"], "by_panel": {"plain-8": one, "hard-8": {**one, "success_rate": 0.05}}},
+             "train_panels": ["plain-0", "plain-1", "plain-2", "hard-0"], "by_panel": {"plain-8": one, "hard-8": {**one, "success_rate": 0.05}}},
             {"seed": 1, "scene": "builtin-hard-0", "success_rate": 1.0, "mean_error_cm": 1.7, "by_panel": {"hard-9": one}}]
     lines = X.panels_table([{"row": row, "results": runs}]).splitlines()
     assert lines[0] == "| row | trained on | seed | own grid | plain-8 | hard-8 | hard-9 |"
-    assert lines[2] == "| mixed | plain-0, hard-0 | 0 | 99.50%, 1.80 cm | 90.00%, 2.00 cm | 5.00%, 2.00 cm |  |"
+    assert lines[2] == "| mixed | plain-0:3, hard-0 | 0 | 99.50%, 1.80 cm | 90.00%, 2.00 cm | 5.00%, 2.00 cm |  |"
     assert lines[3] == "| mixed | hard-0 | 1 | 100.00%, 1.70 cm |  |  | 90.00%, 2.00 cm |"
     assert X.panels_table([{"row": row, "results": [{"seed": 0}]}]) == ""

@@ -450,10 +450,24 @@ def panels_table(stats: list[dict]) -> str:
     for row, r in runs:
         cells = [f"{r['by_panel'][n]['success_rate']:.2%}, {r['by_panel'][n]['mean_error_cm']:.2f} cm"
                  if n in r["by_panel"] else "" for n in names]
-        trained = ", ".join(r.get("train_panels") or [r["scene"].removeprefix("builtin-")])
+        trained = _ranges(r.get("train_panels") or [r["scene"].removeprefix("builtin-")])
         lines.append(f"| {row.name} | {trained} | {r['seed']} | {r['success_rate']:.2%}, {r['mean_error_cm']:.2f} cm | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _ranges(names: list[str]) -> str:
+    """``["plain-0", "plain-1", "plain-2", "hard-5"]`` -> ``"plain-0:3, hard-5"`` (the config's own syntax);
+    a bare seed (a run's own plain panel) is ``plain-<seed>``."""
+    runs: list[list] = []
+    for name in names:
+        style, _, seed = name.rpartition("-")
+        style, seed = style or "plain", int(seed)
+        if runs and runs[-1][0] == style and runs[-1][2] == seed:
+            runs[-1][2] = seed + 1
+        else:
+            runs.append([style, seed, seed + 1])
+    return ", ".join(f"{st}-{a}" if b == a + 1 else f"{st}-{a}:{b}" for st, a, b in runs)
 
 
 def pareto_figure(stats: list[dict], path: Path) -> Path | None:
