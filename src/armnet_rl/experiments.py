@@ -159,6 +159,9 @@ SUITES: dict[str, list[Row]] = {
             overrides=_HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]", "train.frames=100000")),
         Row("robot_l1_mixed8", "robot_far", "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels",
             (0, 1), overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]",)),
+        Row("robot_l1_mixed8_100k", "robot_far",
+            "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels, 100k frames", (0, 1),
+            overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]", "train.frames=100000")),
     ],
 }
 
