@@ -36,7 +36,9 @@ from .checkpoints import FRAME_ROWS_DIR
 from .cli import exit_on_user_error
 from .errors import ConfigError
 from .files import save_figure, write_text
+from .panel_drawing import STYLES
 from .reevaluate import ship_policy
+from .scene import builtin_panel
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -529,6 +531,22 @@ def gap_table(stats: list[dict]) -> str:
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
+def families_figure(path: Path, seeds=(8, 9)) -> Path:
+    """The two families of the built-in panel side by side (held-out seeds, resampled to 20 px/cm
+    as the suite reads them), the target marked: what ``eval.panels`` of the panels suite evaluates on."""
+    names = [(style, k) for style in STYLES for k in seeds]
+    fig = Figure(figsize=(4.2 * len(seeds), 3.4 * len(STYLES)))
+    axes = fig.subplots(len(STYLES), len(seeds), squeeze=False).ravel()
+    for ax, (style, k) in zip(axes, names):
+        scene = builtin_panel(seed=k, style=style).rescaled(20.0)
+        ax.imshow(scene.image)
+        ax.plot(*scene.target_px, marker="*", markersize=14, color="gold", markeredgecolor="black")
+        ax.set_title(f"{style}-{k}", fontsize=10)
+        ax.axis("off")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=80)
+
+
 def learning_curves(stats: list[dict], path: Path) -> Path | None:
     """Validation success rate vs frames of every run, one panel per row."""
     with_runs = [s for s in stats if s["results"] and not s["row"].same_as]
@@ -612,6 +630,8 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
                  by_view]
     by_panel = panels_table(stats)
     if by_panel:
+        families = families_figure(figures / f"{suite}_families.png")
+        fig_lines.insert(0, f"![the two families, held-out seeds 8 and 9; the star is the target](figures/{families.name})")
         text += [_PANELS_NOTE, "", by_panel]
     if pareto:
         fig_lines.insert(0, f"![accuracy against cost](figures/{pareto.name})")
