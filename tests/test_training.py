@@ -298,6 +298,18 @@ def test_varying_run_resumes_with_each_episodes_view(tmp_path, photo):
         assert torch.equal(a["model"][k], b["model"][k]), k
 
 
+def test_a_run_on_several_panels_resumes_with_each_episodes_panel(tmp_path):
+    """The checkpoint keeps each env's panel: a resumed multi-panel run equals an uninterrupted one."""
+    args = ("model=ann", "env.scene.panels=[plain-0:3]", "env.scene.px_per_cm=10", "train.frames=320", *SMALL)
+    run_cfg(make_cfg(*args), tmp_path / "whole")
+    run_cfg(make_cfg(*args), tmp_path / "cut", interrupt_at=160)
+    run_cfg(make_cfg(*args, "resume=true"), tmp_path / "cut")
+    a, b = (torch.load(tmp_path / d / "checkpoints" / "last.pt", weights_only=False) for d in ("whole", "cut"))
+    assert len(set(a["task"]["panel"].tolist())) > 1 and np.array_equal(a["task"]["panel"], b["task"]["panel"])
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+
+
 @pytest.mark.parametrize("learner", [
     ["seq=variable", "seq.max_len=4"],  # the window re-run, reset every 4 frames
     ["seq=robot", "seq.learner=stored", "model.motion_compensation=true"],  # the stored state, never reset

@@ -2,7 +2,7 @@
 
 ``checkpoints/last.pt`` holds the weights, the loss module (target network), the optimiser, the
 exploration and collector state, the collector's carried tensordict, the numpy task (positions,
-step counts, each episode's view and camera gains, the env's generator) and the three global
+step counts, each episode's view, panel and camera gains, the env's generator) and the three global
 generators (torch, numpy, Python). The replay buffer is dumped beside it as ``buffer-<frames>/``
 (TorchRL's ``ReplayBuffer.dumps``: the sampler's priorities, the writer's cursor), and ``last.pt``
 names it, so a kill between the two writes leaves the previous pair intact.
@@ -145,6 +145,7 @@ def save_checkpoint(p, run_dir: Path, frames: int, clock: dict | None = None) ->
         "carrier": p.collector._carrier.clone(),
         "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
                  "gains": task.gains.copy(), "moves": task.moves.copy(), "view": task.view.copy(),
+                 "panel": task.panel.copy(),
                  "rng": vec.np_random.bit_generator.state},
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
@@ -215,6 +216,7 @@ def restore(p, payload: dict, run_dir: Path) -> int:
     task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
     task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
     task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
+    task.panel = t.get("panel", task.panel).copy()  # each episode's panel (env.scene.panels)
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         dump = run_dir / "checkpoints" / payload["buffer_dir"]
