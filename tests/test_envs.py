@@ -324,3 +324,14 @@ def test_panels_of_other_sizes_or_near_starts_are_refused():
         PanelCenteringVectorEnv(4, "far", _panels(0) + [small])
     with pytest.raises(ConfigError, match="near starts .* need one panel"):
         PanelCenteringVectorEnv(4, "far", _panels(0, 1), start=RandomStarts(0.25))
+
+
+def test_render_shows_the_episodes_own_panel():
+    env = PanelCenteringEnv("far", _panels(0, 1, 2), render_mode="rgb_array")
+    seen = set()
+    for seed in range(12):
+        obs, _ = env.reset(seed=seed)
+        frame = env.render()
+        assert frame.shape == (160, 160, 3) and np.array_equal(frame[::4, ::4], obs.transpose(1, 2, 0))
+        seen.add(int(env.task.panel[0]))
+    assert len(seen) > 1

@@ -99,7 +99,7 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     def render(self):
         if self.render_mode == "rgb_array":
-            obs = self.task.cameras[self.task.view[0]].observe(self.task.positions)[0]
+            obs = self.task.scene_cameras[self.task.panel[0]][self.task.view[0]].observe(self.task.positions)[0]
             return np.repeat(np.repeat(obs.transpose(1, 2, 0), 4, 0), 4, 1).repeat(3 // obs.shape[0], axis=2)
         return None
 
