@@ -306,10 +306,9 @@ class PanelTask:
         """Each env's distance ``[N]`` px to its panel's target; for given ``positions`` ``[M, 2]``,
         the distance to the nearest of the panels' targets."""
         if positions is None:
-            t = self.target if len(self.scenes) == 1 else self.targets[self.panel]
-            return np.hypot(self.positions[:, 0] - t[..., 0], self.positions[:, 1] - t[..., 1])
-        d = [np.hypot(positions[:, 0] - t[0], positions[:, 1] - t[1]) for t in self.targets]
-        return d[0] if len(d) == 1 else np.min(d, axis=0)
+            t = self.targets[self.panel]
+            return np.hypot(self.positions[:, 0] - t[:, 0], self.positions[:, 1] - t[:, 1])
+        return np.min([np.hypot(positions[:, 0] - t[0], positions[:, 1] - t[1]) for t in self.targets], axis=0)
 
     def on_panel(self, positions: np.ndarray) -> np.ndarray:
         w, h = self.scene.size_px
@@ -422,6 +421,8 @@ def build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overri
     if scene is None:
         scene = builtin_panel()
     scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene]
+    if not scenes:
+        raise ConfigError("scene is an empty list: expected a PanelScene or a list of at least one")
     for s in scenes:
         if not isinstance(s, PanelScene):
             raise ConfigError(f"scene must be a PanelScene, a list of them or None (the built-in panel), "
