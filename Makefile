@@ -20,8 +20,8 @@ train: $(STAMP)
 	$(PY) train.py $(ARGS)
 
 bench: $(STAMP)
-	$(PY) -m armnet_rl.bench env
-	$(PY) -m armnet_rl.bench model
+	$(PY) -m armnet_rl.lab.bench env
+	$(PY) -m armnet_rl.lab.bench model
 
 clean-venv:
 	rm -rf $(VENV)

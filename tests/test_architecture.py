@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "armnet_rl"
-# The research tooling: it may import the core, the core never imports it.
-TOOLING = ("experiments", "summary", "bench")
+# The research tooling, a subpackage of its own: it may import the core, the core never imports it.
+TOOLING = ("lab",)
 # The sigma-delta layers and their two inference engines: plain PyTorch / numpy, no RL.
 LAYERS = ("sdnn", "models", "events", "netx_sim")
 # The environment: the task, the camera and the scene know nothing of networks.
@@ -62,13 +62,21 @@ def _project(imports):
 def test_the_parser_sees_the_real_graph():
     # A check that reads nothing would pass everything: the known arrows must be there.
     assert ("agent", True) in _project(MODULES["training"]) and ("sdnn", True) in _project(MODULES["models"])
-    assert any(n.startswith("bench.options") for n, _ in MODULES["experiments"])
+    assert any(n.startswith("lab.bench.options") for n, _ in MODULES["lab.experiments"])
+    assert ("errors", True) in _project(MODULES["lab.bench.options"])  # three dots up from lab/bench/
     assert len(PROJECT) > 30
 
 
 @pytest.mark.parametrize("module", sorted(m for m in PROJECT if not _is(m, TOOLING)))
 def test_the_core_never_imports_the_research_tooling(module):
     assert not [n for n, _ in _project(MODULES[module]) if _is(n, TOOLING)]
+
+
+def test_the_tooling_lives_in_its_own_room():
+    # The suites, the summary, the diagnosis and the benchmarks import the whole stack; at the top
+    # of the package they would read as part of the core.
+    assert {"lab.experiments", "lab.summary", "lab.diagnose", "lab.bench.__main__"} <= PROJECT
+    assert not {"experiments", "summary", "diagnose", "bench"} & PROJECT
 
 
 @pytest.mark.parametrize("module", LAYERS)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from armnet_rl.bench.options import Option, parse
+from armnet_rl.lab.bench.options import Option, parse
 from armnet_rl.errors import ConfigError
 
 OPTIONS = {"frames": Option(100, "frames", minimum=1), "rate": Option(0.5), "name": Option("a", choices=("a", "b")),

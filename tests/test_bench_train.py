@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench train`` times the real training loop per model and mode."""
+"""``python -m armnet_rl.lab.bench train`` times the real training loop per model and mode."""
 from __future__ import annotations
 
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def test_bench_train_times_the_loop_and_the_networks_share_of_it():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "train", "frames=320", "threads=1",
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "train", "frames=320", "threads=1",
                         "only=ann/fixed,sigma_delta/robot"],
                        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -131,7 +131,7 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
 
 
 def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():
-    from armnet_rl.bench.deploy_bench import main
+    from armnet_rl.lab.bench.deploy_bench import main
 
     out = main(["starts=2", "steps=3"])
     ann, sd = out["pretrained/far_ann"], out["pretrained/far_variable_sparse"]

@@ -1,4 +1,4 @@
-"""python -m armnet_rl.diagnose: failing starts, why they fail, path optimality, the figure."""
+"""python -m armnet_rl.lab.diagnose: failing starts, why they fail, path optimality, the figure."""
 import json
 import subprocess
 import sys
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armnet_rl.diagnose import FAILURE_KINDS, failure_kind
+from armnet_rl.lab.diagnose import FAILURE_KINDS, failure_kind
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN = [np.nan, np.nan]
@@ -22,7 +22,7 @@ def test_failure_kinds_tell_a_loop_from_wandering_and_leaving_the_panel():
 
 
 def test_diagnosis_of_a_shipped_policy(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.diagnose", "run=pretrained/far_ann", "eval.starts=48",
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.diagnose", "run=pretrained/far_ann", "eval.starts=48",
                         f"out={tmp_path}", "max_paths=5"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     d = json.loads((tmp_path / "diagnosis.json").read_text())
@@ -43,6 +43,6 @@ def test_diagnosis_of_a_shipped_policy(tmp_path):
 ])
 def test_bad_input_is_one_line_and_exit_2(args, match):
     argv = args if any(a.startswith("run=") for a in args) or not args else ["run=pretrained/far_ann", *args]
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.diagnose", *argv], cwd=ROOT, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.diagnose", *argv], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

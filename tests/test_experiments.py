@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 from test_training import SMALL
 
-from armnet_rl import experiments as X
+from armnet_rl.lab import experiments as X
 
 
 def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, monkeypatch):

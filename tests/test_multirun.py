@@ -15,7 +15,7 @@ def test_multirun_grid_and_summary(tmp_path, photo):
     assert len(evals) == 4
     combos = {(json.loads(p.read_text())["model"], json.loads(p.read_text())["seq"]) for p in evals}
     assert combos == {(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")}
-    r = _cli("-m", "armnet_rl.summary", f"dir={sweep}")
+    r = _cli("-m", "armnet_rl.lab.summary", f"dir={sweep}")
     assert r.returncode == 0, r.stderr
     md = (sweep / "summary.md").read_text()
     assert md.count("| ok |") == 4 and (sweep / "summary.csv").is_file()
@@ -29,7 +29,7 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, photo):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "1 job(s) of the sweep failed" in r.stderr.strip().splitlines()[-1] and "model.threshold=-1" in r.stderr
     assert len(list(sweep.glob("*/eval.json"))) == 1
-    r = _cli("-m", "armnet_rl.summary", f"dir={sweep}")
+    r = _cli("-m", "armnet_rl.lab.summary", f"dir={sweep}")
     md = (sweep / "summary.md").read_text()
     assert md.count("| ok |") == 1 and "failed: model.threshold=-1" in md
 

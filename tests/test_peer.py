@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench peer`` trains both DQNs side by side on the same network and task."""
+"""``python -m armnet_rl.lab.bench peer`` trains both DQNs side by side on the same network and task."""
 from __future__ import annotations
 
 import json
@@ -13,7 +13,7 @@ pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' ext
 
 
 def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "frames=1200", "eval_every=600",
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "peer", "frames=1200", "eval_every=600",
                         "eval_starts=16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
@@ -34,7 +34,7 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
 
 
 def test_peer_bench_refuses_bad_options():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "peer", "frames=0"], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "peer", "frames=0"], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
-    assert r.stderr.strip() == "error: python -m armnet_rl.bench peer: frames=0 is not valid: expected a number >= 1"
+    assert r.stderr.strip() == "error: python -m armnet_rl.lab.bench peer: frames=0 is not valid: expected a number >= 1"

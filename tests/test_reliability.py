@@ -212,12 +212,12 @@ def io_bytes(data: bytes):
 
 
 def test_bench_and_summary_refuse_bad_arguments(tmp_path):
-    _cli_fails(["-m", "armnet_rl.bench", "gpu"], "bench command must be one of", tmp_path)
-    _cli_fails(["-m", "armnet_rl.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory", tmp_path)
-    _cli_fails(["-m", "armnet_rl.summary", f"dir={tmp_path}"], "holds no runs", tmp_path)
-    _cli_fails(["-m", "armnet_rl.summary", str(tmp_path)], "expected key=value", tmp_path)
-    _cli_fails(["-m", "armnet_rl.summary"], "dir=PATH is missing", tmp_path)
-    _cli_fails(["-m", "armnet_rl.summary", f"dir={tmp_path}", "env=close"], "takes only dir=PATH", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.bench", "gpu"], "bench command must be one of", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}"], "holds no runs", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", str(tmp_path)], "expected key=value", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary"], "dir=PATH is missing", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", "env=close"], "takes only dir=PATH", tmp_path)
 
 
 def test_same_seed_same_eval_json(tmp_path, photo):

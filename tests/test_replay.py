@@ -86,7 +86,7 @@ def test_too_many_episode_starts_stop_the_run(tmp_path):
 
 
 def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "capacity=2000", "samples=5"],
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "capacity=2000", "samples=5"],
                        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
@@ -96,12 +96,12 @@ def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
     assert frame < out["bytes_per_transition"] < out["stacks_bytes_per_transition"] / 3
     assert out["rss_full_mb"] > 0 and out["sample_ms"] > 0
     # The stored-state learner: each state once, where the rows held a state and a next state.
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "learner=stored", "capacity=1600", "samples=5"],
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "learner=stored", "capacity=1600", "samples=5"],
                        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
     assert out["learner"] == "stored" and out["stacks_bytes_per_transition"] > 2 * 72_000  # two states of 18,246 numbers
     assert out["bytes_per_transition"] < 0.62 * out["stacks_bytes_per_transition"]  # one state, 1.2 with the margin
-    bad = subprocess.run([sys.executable, "-m", "armnet_rl.bench", "replay", "capacity=0"],
+    bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "capacity=0"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr

@@ -224,7 +224,7 @@ def restore(p, payload: dict, run_dir: Path) -> int:
             raise RunError("cannot resume: the checkpoint's replay buffer holds each transition's state and next state "
                            "(written before the state ring); start a new run instead")
         if not dump.is_dir():
-            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.experiments "
+            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.lab.experiments "
                            "deletes it once a run has finished): an exact resume needs it; start a new run instead")
         for buffer, _, sub in _buffers(p, run_dir / "checkpoints"):
             buffer.loads(dump / sub)

@@ -92,7 +92,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             which for the varying scenario draws a view per episode.
         trace: also record each episode's path and Q-values (``per_start["path_px"]``
             ``[N, L + 1, 2]`` (x, y) px, the start first, and ``per_start["q"]`` ``[N, L, n_actions]``;
-            ``L`` = the longest episode, NaN after an episode's end), for :mod:`armnet_rl.diagnose`.
+            ``L`` = the longest episode, NaN after an episode's end), for :mod:`armnet_rl.lab.diagnose`.
 
     Returns a dict with ``success_rate``, ``mean_error_cm``, ``median_error_cm``,
     ``lattice_limit_cm`` (mean), ``n_starts``, ``mean_steps``, ``mean_fewest_steps`` (the fewest

@@ -19,7 +19,7 @@ reference (the ``conv*_fill`` cost of ``eval.json``), every other sum is carried
 :class:`EventDrivenArmNet` computes what ``ArmNet`` computes step by step (the same Q-values up to
 float rounding, which the tests bound), and exists for the controller's latency: the robot runs
 one frame per decision, at batch 1, where a dense pass pays for every MAC and the event-driven
-pass only for the events (``python -m armnet_rl.bench deploy`` measures both).
+pass only for the events (``python -m armnet_rl.lab.bench deploy`` measures both).
 
 Layout: channels last. A conv layer's units are ``[H * W, C]`` flattened (unit ``p * C + c`` for
 position ``p = y * W + x``); its sums ``[H_out * W_out, C_out]``; frames come in ``[C, H, W]``

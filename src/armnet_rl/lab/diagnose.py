@@ -1,8 +1,8 @@
-"""Where and why a trained policy fails: ``python -m armnet_rl.diagnose run=PATH [overrides]``.
+"""Where and why a trained policy fails: ``python -m armnet_rl.lab.diagnose run=PATH [overrides]``.
 
-    python -m armnet_rl.diagnose run=outputs/<run>                     # the grid the run was evaluated on
-    python -m armnet_rl.diagnose run=outputs/<run> eval.starts=500 max_paths=40
-    python -m armnet_rl.diagnose run=pretrained/far_variable_sparse env=close
+    python -m armnet_rl.lab.diagnose run=outputs/<run>                     # the grid the run was evaluated on
+    python -m armnet_rl.lab.diagnose run=outputs/<run> eval.starts=500 max_paths=40
+    python -m armnet_rl.lab.diagnose run=pretrained/far_variable_sparse env=close
 
 It plays the run's reported weights greedily from the grid starts (as ``evaluate.py`` does,
 with the same Hydra overrides on the run's saved config), records each episode's path and
@@ -30,15 +30,15 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from . import agent as A
-from .allocator import tune_malloc
-from .cli import _one_line, exit_on_user_error
-from .errors import ConfigError, RunError
-from .evaluation import evaluate, select_starts
-from .files import save_figure, write_json
-from .overrides import help_text, split_args
-from .reevaluate import load_run, trained_weights
-from .task import grid_starts
+from .. import agent as A
+from ..allocator import tune_malloc
+from ..cli import _one_line, exit_on_user_error
+from ..errors import ConfigError, RunError
+from ..evaluation import evaluate, select_starts
+from ..files import save_figure, write_json
+from ..overrides import help_text, split_args
+from ..reevaluate import load_run, trained_weights
+from ..task import grid_starts
 
 __all__ = ["FAILURE_KINDS", "diagnose", "failure_kind", "main"]
 
@@ -144,7 +144,7 @@ def _figure(scene, per, success, max_paths: int, out: dict) -> Figure:
 
 def main(argv: list[str]) -> int:
     if argv and argv[0] in ("-h", "--help"):
-        print(help_text("python -m armnet_rl.diagnose", {"run": "PATH", "max_paths": "N (failing paths drawn, default 30)",
+        print(help_text("python -m armnet_rl.lab.diagnose", {"run": "PATH", "max_paths": "N (failing paths drawn, default 30)",
                                                          "out": "DIR (default: the run directory)"}))
         return 0
     tune_malloc()

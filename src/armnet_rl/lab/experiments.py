@@ -1,4 +1,4 @@
-"""Run the paper's experiments and write the results table: ``python -m armnet_rl.experiments paper``.
+"""Run the paper's experiments and write the results table: ``python -m armnet_rl.lab.experiments paper``.
 
 Each row of :data:`SUITES` is an experiment config (``conf/experiment/<name>.yaml``, which
 ``python train.py +experiment=<name>`` runs on its own) and a list of seeds. The command runs
@@ -9,10 +9,10 @@ machine, commit, seeds and wall time, copies the figures it cites into ``results
 and puts the table into README.md between the ``results`` markers. The replay-buffer dump of
 a finished run (about 1.9 GB) is deleted; its weights stay.
 
-    python -m armnet_rl.experiments paper jobs=2          # run what is missing, 2 at a time; write the table
-    python -m armnet_rl.experiments paper table_only=true # only rewrite the table from the runs
-    python -m armnet_rl.experiments paper only=far_fixed_sd seeds=0
-    python -m armnet_rl.experiments paper dry_run=true    # print the train.py commands
+    python -m armnet_rl.lab.experiments paper jobs=2          # run what is missing, 2 at a time; write the table
+    python -m armnet_rl.lab.experiments paper table_only=true # only rewrite the table from the runs
+    python -m armnet_rl.lab.experiments paper only=far_fixed_sd seeds=0
+    python -m armnet_rl.lab.experiments paper dry_run=true    # print the train.py commands
 """
 from __future__ import annotations
 
@@ -32,15 +32,15 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from .bench.options import Option, parse
-from .checkpoints import FRAME_ROWS_DIR
-from .cli import exit_on_user_error
-from .errors import ConfigError
-from .files import save_figure, write_text
-from .panel_drawing import STYLES
-from .reevaluate import ship_policy
-from .scene import builtin_panel
+from ..checkpoints import FRAME_ROWS_DIR
+from ..cli import exit_on_user_error
+from ..errors import ConfigError
+from ..files import save_figure, write_text
+from ..panel_drawing import STYLES
+from ..reevaluate import ship_policy
+from ..scene import builtin_panel
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @dataclass(frozen=True)
@@ -591,7 +591,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     text = [
         f"# Results: {suite}",
         "",
-        f"Written by `python -m armnet_rl.experiments {suite}` on {time.strftime('%Y-%m-%d %H:%M %Z')}.",
+        f"Written by `python -m armnet_rl.lab.experiments {suite}` on {time.strftime('%Y-%m-%d %H:%M %Z')}.",
         "",
         f"- Machine: {_machine()}",
         f"- Commit: {_commit()} (table); runs: {', '.join(sorted(_run_commits(stats))) or 'unknown'}",
@@ -683,7 +683,7 @@ OPTIONS = {
     "ship": Option(None, "ROW,DEST: copy ROW's seed-0 policy (config, best.pt, eval.json; no buffer) to DEST, "
                          "e.g. pretrained/NAME", kind=list),
 }
-USAGE = f"python -m armnet_rl.experiments {{{','.join(sorted(SUITES))}}}"
+USAGE = f"python -m armnet_rl.lab.experiments {{{','.join(sorted(SUITES))}}}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -695,7 +695,7 @@ def main(argv: list[str] | None = None) -> int:
         if not argv or argv[0] not in SUITES:
             got = repr(argv[0]) if argv else "missing"
             raise ConfigError(f"the suite is {got}: expected one of {', '.join(sorted(SUITES))} first (--help)")
-        suite, args = argv[0], parse(f"python -m armnet_rl.experiments {argv[0]}", argv[1:], OPTIONS)
+        suite, args = argv[0], parse(f"python -m armnet_rl.lab.experiments {argv[0]}", argv[1:], OPTIONS)
         try:
             args.seeds = tuple(int(x) for x in args.seeds) if args.seeds else None
         except ValueError:

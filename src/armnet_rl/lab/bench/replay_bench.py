@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench replay``: the memory of a full replay buffer, and the cost of sampling it.
+"""``python -m armnet_rl.lab.bench replay``: the memory of a full replay buffer, and the cost of sampling it.
 
 Fills the replay buffer of a run on the built-in far scene with ``capacity`` transitions
 collected by uniform random actions, then samples it. ``learner=fixed`` (the default): a
@@ -28,8 +28,8 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
-from ..config import Config
-from ..training import build, collect
+from ...config import Config
+from ...training import build, collect
 from .options import Option, parse
 
 
@@ -102,5 +102,5 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench replay", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench replay", argv, OPTIONS)
     return bench(args.capacity, args.threads, args.samples, args.learner)

@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench peer``: this project's DQN against Stable-Baselines3's, side by side.
+"""``python -m armnet_rl.lab.bench peer``: this project's DQN against Stable-Baselines3's, side by side.
 
 Both train ArmNet's ANN shape (conv 24/36/36, dense 100 TanH, 4 Q-values: 197,088 parameters)
 on the same task (the far view of the built-in panel, the same rewards and step limit) for the
@@ -39,14 +39,14 @@ import torch
 from hydra import compose, initialize_config_dir
 from torch import nn
 
-from ..agent import make_scene, run_scenario
-from ..config import register
-from ..envs import PanelCenteringEnv, PanelCenteringVectorEnv
-from ..errors import ConfigError
-from ..files import write_json
-from ..models import ArmNet
-from ..overrides import CONF_DIR
-from ..training import run, validation_starts
+from ...agent import make_scene, run_scenario
+from ...config import register
+from ...envs import PanelCenteringEnv, PanelCenteringVectorEnv
+from ...errors import ConfigError
+from ...files import write_json
+from ...models import ArmNet
+from ...overrides import CONF_DIR
+from ...training import run, validation_starts
 from .options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
@@ -193,7 +193,7 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench peer", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench peer", argv, OPTIONS)
     if args.side:
         result = _side(args.side, args)
         if args.out:
@@ -201,7 +201,7 @@ def main(argv: list[str]) -> dict:
         return result
     # Both sides at once, each in a process of its own with one thread: the same machine, the same load.
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "armnet_rl.bench", "peer", f"frames={args.frames}", f"eval_every={args.eval_every}",
+    cmd = [sys.executable, "-m", "armnet_rl.lab.bench", "peer", f"frames={args.frames}", f"eval_every={args.eval_every}",
            f"eval_starts={args.eval_starts}", f"seed={args.seed}"]
     out = {}
     with tempfile.TemporaryDirectory() as d:

@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench checkpoint``: what a run's checkpoints write to the disk.
+"""``python -m armnet_rl.lab.bench checkpoint``: what a run's checkpoints write to the disk.
 
 Trains one run (``training.run``, the built-in far scene, no periodic evaluation) for ``--frames``
 frames with a checkpoint every ``every`` frames, and reports:
@@ -19,10 +19,10 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from ..config import register
-from ..errors import ConfigError
-from ..overrides import CONF_DIR
-from ..training import run
+from ...config import register
+from ...errors import ConfigError
+from ...overrides import CONF_DIR
+from ...training import run
 from .options import Option, parse
 
 
@@ -66,5 +66,5 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench checkpoint", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench checkpoint", argv, OPTIONS)
     return bench(args.model, args.seq, args.frames, args.every, args.threads)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 
-from ..errors import ConfigError
+from ...errors import ConfigError
 
 __all__ = ["Option", "parse"]
 

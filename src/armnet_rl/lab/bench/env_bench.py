@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench env``: cost of an observation and of a step.
+"""``python -m armnet_rl.lab.bench env``: cost of an observation and of a step.
 
 Figures (one JSON object):
   naive_us_per_obs   reference slice + INTER_AREA of one far-view window (us)
@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from ..camera import Camera
-from ..envs import PanelCenteringVectorEnv, make_env
-from ..scene import builtin_panel
+from ...camera import Camera
+from ...envs import PanelCenteringVectorEnv, make_env
+from ...scene import builtin_panel
 from .options import Option, parse
 
 
@@ -38,7 +38,7 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench env", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench env", argv, OPTIONS)
 
 
     scene = builtin_panel()

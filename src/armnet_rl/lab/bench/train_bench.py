@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench train``: frames/s of the training loop per model x seq, and where the time goes.
+"""``python -m armnet_rl.lab.bench train``: frames/s of the training loop per model x seq, and where the time goes.
 
 For each combination it runs the real loop of :func:`armnet_rl.training.run` (collector,
 replay buffer, ``Agent.update``) on the built-in far scene for ``--frames`` frames after the
@@ -22,9 +22,9 @@ import time
 import torch
 from omegaconf import OmegaConf
 
-from ..agent import updates_per_batch
-from ..config import Config
-from ..training import build
+from ...agent import updates_per_batch
+from ...config import Config
+from ...training import build
 from .options import Option, parse
 
 
@@ -89,7 +89,7 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench train", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench train", argv, OPTIONS)
     combos = [tuple(c.split("/")) for c in args.only] if args.only else COMBOS
     out = {f"{m}/{s}": bench_one(m, s, args.frames, args.threads, args.num_envs) for m, s in combos}
     out["threads"] = args.threads

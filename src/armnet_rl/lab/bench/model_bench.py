@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench model``: cost of ArmNet's decisions, ANN vs sigma-delta.
+"""``python -m armnet_rl.lab.bench model``: cost of ArmNet's decisions, ANN vs sigma-delta.
 
 Figures (one JSON object):
   threads, load_average_1min   torch's intra-op threads; the machine's load when the run started
@@ -28,10 +28,10 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
-from ..camera import Camera
-from ..errors import ConfigError, MissingFileError
-from ..qnet import make_qnet
-from ..scene import builtin_panel
+from ...camera import Camera
+from ...errors import ConfigError, MissingFileError
+from ...qnet import make_qnet
+from ...scene import builtin_panel
 from .options import Option, parse
 
 
@@ -137,7 +137,7 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench model", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench model", argv, OPTIONS)
     try:
         thresholds = [float(t) for t in args.thresholds]
     except ValueError:

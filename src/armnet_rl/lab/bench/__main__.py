@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m armnet_rl.bench {env,model,train,deploy,peer,checkpoint,replay}`` prints one JSON object.
+"""Benchmarks: ``python -m armnet_rl.lab.bench {env,model,train,deploy,peer,checkpoint,replay}`` prints one JSON object.
 
 Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
 """
@@ -9,8 +9,8 @@ import json
 import os
 import sys
 
-from ..allocator import tune_malloc
-from ..cli import exit_on_user_error
+from ...allocator import tune_malloc
+from ...cli import exit_on_user_error
 
 COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
 
@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # TorchRL logs its storages' sizes on stdout, where the JSON goes; it reads the level when imported.
     os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
-    module = importlib.import_module(f"armnet_rl.bench.{argv[0]}_bench")
+    module = importlib.import_module(f"armnet_rl.lab.bench.{argv[0]}_bench")
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
         tune_malloc()  # as train.py and evaluate.py do, so that the figures are theirs
         result = module.main(argv[1:])

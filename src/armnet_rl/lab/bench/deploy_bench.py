@@ -1,4 +1,4 @@
-"""``python -m armnet_rl.bench deploy``: the controller's latency per frame at batch 1 on the CPU.
+"""``python -m armnet_rl.lab.bench deploy``: the controller's latency per frame at batch 1 on the CPU.
 
 Trained policies in closed loop: each run's :class:`~armnet_rl.deploy.ArmController` steers a
 simulated arm (clean camera, 240 x 240 px frames) from the same random starts on its panel, up to
@@ -26,11 +26,11 @@ import torch
 import torch.nn.functional as F
 from threadpoolctl import threadpool_limits
 
-from ..agent import make_scene
-from ..deploy import ArmController, SimulatedArm, SimulatedCamera
+from ...agent import make_scene
+from ...deploy import ArmController, SimulatedArm, SimulatedCamera
 from .options import Option, parse
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[4]
 DEFAULT_RUNS = (ROOT / "pretrained" / "far_ann", ROOT / "pretrained" / "far_variable_sparse")
 
 
@@ -80,7 +80,7 @@ OPTIONS = {
 
 
 def main(argv: list[str]) -> dict:
-    args = parse("python -m armnet_rl.bench deploy", argv, OPTIONS)
+    args = parse("python -m armnet_rl.lab.bench deploy", argv, OPTIONS)
     args.runs = [Path(r) for r in args.runs]
     torch.set_num_threads(args.threads)
     with threadpool_limits(limits=args.threads):

@@ -1,4 +1,4 @@
-"""Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.summary dir=PATH``.
+"""Gather the ``eval.json`` of a multirun into one table: ``python -m armnet_rl.lab.summary dir=PATH``.
 
 Every job directory under DIR (one with Hydra's ``.hydra/``) is a row; a job without an
 ``eval.json`` is marked ``failed: <reason>`` (it wrote ``FAILED``) or ``incomplete`` (killed
@@ -15,10 +15,10 @@ from pathlib import Path
 
 import yaml
 
-from .cli import exit_on_user_error
-from .errors import ConfigError, MissingFileError
-from .files import write_text
-from .overrides import split_args
+from ..cli import exit_on_user_error
+from ..errors import ConfigError, MissingFileError
+from ..files import write_text
+from ..overrides import split_args
 
 COLUMNS = ["job", "status", "model", "seq", "env", "seed", "frames", "n_starts", "success_rate", "mean_error_cm",
            "lattice_limit_cm", "median_error_cm", "mean_steps", "synops_per_decision", "ann_macs_per_decision",
@@ -65,7 +65,7 @@ def to_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-USAGE = """usage: python -m armnet_rl.summary dir=PATH
+USAGE = """usage: python -m armnet_rl.lab.summary dir=PATH
 
 PATH: a multirun directory (outputs/multirun/<date>/<time>) or a run's. Every job directory below it
 (one with Hydra's .hydra/) is a row: ok, failed: <reason> (it wrote FAILED) or incomplete. Writes
