@@ -62,8 +62,9 @@ def _project(imports):
 def test_the_parser_sees_the_real_graph():
     # A check that reads nothing would pass everything: the known arrows must be there.
     assert ("agent", True) in _project(MODULES["training"]) and ("sdnn", True) in _project(MODULES["models"])
-    assert any(n.startswith("lab.bench.options") for n, _ in MODULES["lab.experiments"])
-    assert ("errors", True) in _project(MODULES["lab.bench.options"])  # three dots up from lab/bench/
+    assert ("lab.options", True) in _project(MODULES["lab.experiments"])
+    assert ("lab.options", True) in _project(MODULES["lab.bench.train_bench"])  # two dots up from lab/bench/
+    assert ("training", True) in _project(MODULES["lab.bench.train_bench"])  # three dots up
     assert len(PROJECT) > 30
 
 

@@ -217,7 +217,8 @@ def test_bench_and_summary_refuse_bad_arguments(tmp_path):
     _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}"], "holds no runs", tmp_path)
     _cli_fails(["-m", "armnet_rl.lab.summary", str(tmp_path)], "expected key=value", tmp_path)
     _cli_fails(["-m", "armnet_rl.lab.summary"], "dir=PATH is missing", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", "env=close"], "takes only dir=PATH", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", "env=close"], "expected key=value with key one of dir", tmp_path)
+    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", f"dir={tmp_path}"], "given twice", tmp_path)
 
 
 def test_same_seed_same_eval_json(tmp_path, photo):

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from .bench.options import Option, parse
+from .options import Option, parse
 from ..checkpoints import FRAME_ROWS_DIR
 from ..cli import exit_on_user_error
 from ..errors import ConfigError

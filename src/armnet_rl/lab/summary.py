@@ -18,7 +18,7 @@ import yaml
 from ..cli import exit_on_user_error
 from ..errors import ConfigError, MissingFileError
 from ..files import write_text
-from ..overrides import split_args
+from .options import Option, parse
 
 COLUMNS = ["job", "status", "model", "seq", "env", "seed", "frames", "n_starts", "success_rate", "mean_error_cm",
            "lattice_limit_cm", "median_error_cm", "mean_steps", "synops_per_decision", "ann_macs_per_decision",
@@ -65,6 +65,8 @@ def to_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+PROG = "python -m armnet_rl.lab.summary"
+OPTIONS = {"dir": Option(None, "a multirun or run directory", kind=Path)}
 USAGE = """usage: python -m armnet_rl.lab.summary dir=PATH
 
 PATH: a multirun directory (outputs/multirun/<date>/<time>) or a run's. Every job directory below it
@@ -98,12 +100,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _root(argv: list[str]) -> Path:
     """The directory named by ``dir=PATH``, the tool's one argument (key=value, as the other tools)."""
-    args, extra = split_args(argv, {"dir": None})
-    if extra:
-        raise ConfigError(f"argument {extra[0]!r} is not valid: the summary takes only dir=PATH")
-    if args["dir"] is None:
+    args = parse(PROG, argv, OPTIONS)
+    if args.dir is None:
         raise ConfigError("dir=PATH is missing: expected a multirun or run directory (--help)")
-    root = Path(args["dir"])
+    root = args.dir
     if not root.is_dir():
         raise MissingFileError(f"dir={str(root)!r} is not a directory")
     return root

@@ -23,7 +23,7 @@ from ...config import register
 from ...errors import ConfigError
 from ...overrides import CONF_DIR
 from ...training import run
-from .options import Option, parse
+from ..options import Option, parse
 
 
 def _written() -> int:

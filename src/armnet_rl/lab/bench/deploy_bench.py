@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from ...agent import make_scene
 from ...deploy import ArmController, SimulatedArm, SimulatedCamera
-from .options import Option, parse
+from ..options import Option, parse
 
 ROOT = Path(__file__).resolve().parents[4]
 DEFAULT_RUNS = (ROOT / "pretrained" / "far_ann", ROOT / "pretrained" / "far_variable_sparse")

@@ -19,7 +19,7 @@ import numpy as np
 from ...camera import Camera
 from ...envs import PanelCenteringVectorEnv, make_env
 from ...scene import builtin_panel
-from .options import Option, parse
+from ..options import Option, parse
 
 
 def _time_per_call(fn, min_s: float = 0.5, max_calls: int = 100_000) -> float:

@@ -32,7 +32,7 @@ from ...camera import Camera
 from ...errors import ConfigError, MissingFileError
 from ...qnet import make_qnet
 from ...scene import builtin_panel
-from .options import Option, parse
+from ..options import Option, parse
 
 
 def _median_ms(fn, repeats: int, warmup: int = 10) -> float:

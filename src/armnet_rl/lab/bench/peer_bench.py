@@ -47,7 +47,7 @@ from ...files import write_json
 from ...models import ArmNet
 from ...overrides import CONF_DIR
 from ...training import run, validation_starts
-from .options import Option, parse
+from ..options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
 

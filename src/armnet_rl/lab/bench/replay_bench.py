@@ -30,7 +30,7 @@ from torchrl.collectors import Collector
 
 from ...config import Config
 from ...training import build, collect
-from .options import Option, parse
+from ..options import Option, parse
 
 
 def _rss_mb() -> float:

@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 from ...agent import updates_per_batch
 from ...config import Config
 from ...training import build
-from .options import Option, parse
+from ..options import Option, parse
 
 
 def _timed(fn, acc: list):

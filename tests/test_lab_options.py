@@ -1,9 +1,11 @@
-"""The benchmarks' key=value arguments: types, choices, minimums, lists, --help."""
+"""The research tools' key=value arguments (Hydra's grammar): types, choices, minimums, lists, --help."""
 from __future__ import annotations
+
+import re
 
 import pytest
 
-from armnet_rl.lab.bench.options import Option, parse
+from armnet_rl.lab.options import Option, parse
 from armnet_rl.errors import ConfigError
 
 OPTIONS = {"frames": Option(100, "frames", minimum=1), "rate": Option(0.5), "name": Option("a", choices=("a", "b")),
@@ -17,6 +19,14 @@ def test_values_are_typed_and_defaults_fill_the_rest():
     assert vars(parse("bench t", [], OPTIONS)) == {"frames": 100, "rate": 0.5, "name": "a", "only": None, "out": None}
 
 
+def test_values_follow_hydras_grammar():
+    # The grammar train.py and evaluate.py take: [a,b] lists, quoting, null; a,b is the list too.
+    assert parse("bench t", ["only=[y,x]"], OPTIONS).only == parse("bench t", ["only=y,x"], OPTIONS).only == ["y", "x"]
+    assert parse("bench t", ["out='a b'"], OPTIONS).out == "a b"
+    assert parse("bench t", ["out=1.50"], OPTIONS).out == "1.50"  # a string keeps what was typed
+    assert parse("bench t", ["out=null"], OPTIONS).out is None
+
+
 @pytest.mark.parametrize("argv, message", [
     (["frames=x"], "frames='x' is not valid: expected an integer"),
     (["frames=0"], "frames=0 is not valid: expected a number >= 1"),
@@ -25,9 +35,14 @@ def test_values_are_typed_and_defaults_fill_the_rest():
     (["--frames", "3"], "argument '--frames' is not valid: expected key=value"),
     (["speed=3"], "argument 'speed=3' is not valid: expected key=value with key one of frames, rate, name, only, out"),
     (["frames=1", "frames=2"], "frames= is given twice"),
+    (["frames=1,2"], "frames='1,2' is not valid: expected one value"),  # Hydra's sweep syntax: one run here
+    (["+frames=3"], "argument '+frames=3' is not valid: expected key=value"),
+    (["~frames"], "argument '~frames' is not valid: expected key=value"),
+    (["frames=[1]"], "frames='[1]' is not valid: expected an integer"),
+    (["rate=fast"], "rate='fast' is not valid: expected a number"),
 ])
 def test_bad_arguments_are_one_line_errors(argv, message):
-    with pytest.raises(ConfigError, match="^bench t: " + message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match="^" + re.escape("bench t: " + message)):
         parse("bench t", argv, OPTIONS)
 
 
