@@ -5,6 +5,7 @@ import re
 
 import pytest
 
+from armnet_rl.lab.bench.__main__ import COMMANDS, main as bench_main
 from armnet_rl.lab.options import Option, parse
 from armnet_rl.errors import ConfigError
 
@@ -52,3 +53,10 @@ def test_help_lists_every_option_with_its_default(capsys):
     out = capsys.readouterr().out
     assert exit_.value.code == 0 and out.startswith("usage: bench t [frames=...]")
     assert "frames=100" in out and "name=a" in out and "one of a|b" in out
+
+
+def test_bench_help_lists_every_benchmark(capsys):
+    assert bench_main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"\n  {c} " in out for c in COMMANDS) and "frames/s of the training loop" in out
+    assert bench_main(["gpu"]) == 2 and "must be one of" in capsys.readouterr().err

@@ -236,7 +236,11 @@ def test_only_user_errors_become_one_line_exit_2():
     its traceback, in the guard itself and through ``train.py``'s Hydra entry point."""
     import numpy as np
 
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ConfigAttributeError
+
     from armnet_rl.cli import exit_on_user_error
+    from armnet_rl.config import Config
     from armnet_rl.errors import ConfigError
 
     with pytest.raises(SystemExit) as exc:
@@ -246,6 +250,10 @@ def test_only_user_errors_become_one_line_exit_2():
     with pytest.raises(ValueError, match="broadcast"):
         with exit_on_user_error():
             np.ones(2) + np.ones(3)
+    # A key misspelt in the code is OmegaConf's error, and a bug: it keeps its traceback too.
+    with pytest.raises(ConfigAttributeError, match="treshold"):
+        with exit_on_user_error():
+            OmegaConf.structured(Config).model.treshold
     bug = ("import runpy, sys, numpy as np, armnet_rl.training as T\n"
            "T.run = lambda cfg, run_dir: np.ones(2) + np.ones(3)\n"
            "sys.argv = ['train.py', 'progress=false', 'hydra.run.dir=' + sys.argv[1]]\n"

@@ -61,7 +61,7 @@ from torchrl.objectives import DQNLoss, HardUpdate
 
 from .config import panels, parse_panel
 from .envs import make_env
-from .errors import DivergedError
+from .errors import DivergedError, RunError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
 from .replay import STATE_IDS, FrameStore, StackFrames
 from .scene import PanelScene, builtin_panel
@@ -213,10 +213,11 @@ def input_threshold(cfg) -> float:
     return m.input_threshold if m.input_levels is None else m.input_levels / 255.0
 
 
-def make_run_qnet(cfg, seq: str, n_actions: int):
-    """The run's Q-module (``seq``: ``"fixed"`` or ``"variable"``): the one place that reads ``cfg.model``."""
+def make_run_qnet(cfg, seq: str, n_actions: int, weights: dict | None = None):
+    """The run's Q-module (``seq``: ``"fixed"`` or ``"variable"``): the one place that reads ``cfg.model``.
+    ``weights``: a trained ArmNet's ``state_dict`` to load (weights of another model: :class:`RunError`)."""
     m = cfg.model
-    return make_qnet(
+    qnet = make_qnet(
         m.kind, seq, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size, n_actions=n_actions,
         threshold=m.threshold, input_threshold=input_threshold(cfg), learnable_threshold=m.learnable_threshold,
         scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
@@ -225,6 +226,12 @@ def make_run_qnet(cfg, seq: str, n_actions: int):
         # The stored-state learner keeps the references, not running sums that older weights summed.
         reference_state=stores_state(cfg),
     )
+    if weights is not None:
+        try:
+            qnet.net.load_state_dict(weights)
+        except (RuntimeError, KeyError) as exc:
+            raise RunError(f"the checkpoint's weights do not fit model={m.kind}: {' '.join(str(exc).split())}") from None
+    return qnet
 
 
 class StoredStateQNet(TensorDictModuleBase):
@@ -257,9 +264,10 @@ def make_learner_qnet(cfg, qnet) -> TensorDictModuleBase | None:
     return None
 
 
-def make_actor(cfg, action_spec) -> tuple[QValueActor, TensorDictModuleBase]:
-    """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet)."""
-    qnet = make_run_qnet(cfg, cfg.seq.mode, action_spec.shape[-1])
+def make_actor(cfg, action_spec, weights: dict | None = None) -> tuple[QValueActor, TensorDictModuleBase]:
+    """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet, with
+    ``weights`` loaded if given)."""
+    qnet = make_run_qnet(cfg, cfg.seq.mode, action_spec.shape[-1], weights)
     if cfg.train.compile:
         qnet.net.compile()  # in place: the state_dict keeps its names
     actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")

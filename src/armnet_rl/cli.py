@@ -1,8 +1,10 @@
 """Command-line error handling shared by ``train.py``, ``evaluate.py`` and the tools.
 
 A user error (:class:`armnet_rl.errors.UserError`: a bad config value, a missing file, a
-checkpoint that does not fit) or a config that OmegaConf/Hydra refuses prints one line on
-stderr and exits with code 2. Anything else is a bug and keeps its traceback.
+checkpoint that does not fit), or a config that Hydra refuses before the task starts, prints one
+line on stderr and exits with code 2. Anything else is a bug and keeps its traceback, OmegaConf's
+errors included: where a user's value reaches OmegaConf (an override of a saved run's config),
+the caller turns its error into a :class:`~armnet_rl.errors.ConfigError` (``overrides.py``).
 """
 from __future__ import annotations
 
@@ -67,7 +69,7 @@ def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
             print(f"error: {line}", file=held.stream)
             sys.exit(EXIT_USAGE)
         raise
-    except (UserError, OmegaConfBaseException) as exc:
+    except UserError as exc:
         message = _one_line(exc)
         print(f"error: {message}", file=sys.stderr)
         if job_dir is not None:

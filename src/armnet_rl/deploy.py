@@ -26,8 +26,8 @@ from matplotlib.figure import Figure
 from .agent import make_run_qnet, make_scene, run_scenario
 from .allocator import tune_malloc
 from .augment import PRESETS, CameraFaults, apply, draw_gains
-from .cli import _one_line, exit_on_user_error
-from .errors import ConfigError, RunError
+from .cli import exit_on_user_error
+from .errors import ConfigError
 from .events import EventDrivenArmNet
 from .files import save_figure, write_json
 from .overrides import help_text, split_args
@@ -117,12 +117,7 @@ class ArmController:
         self.grey = bool(cfg.env.grey)
         m = cfg.model
         self.scenario = run_scenario(cfg)
-        self.qnet = make_run_qnet(cfg, "variable", self.scenario.n_actions)
-        if weights is not None:
-            try:
-                self.qnet.net.load_state_dict(weights)
-            except (RuntimeError, KeyError) as exc:
-                raise RunError(f"the checkpoint's weights do not fit model={m.kind}: {_one_line(exc)}") from None
+        self.qnet = make_run_qnet(cfg, "variable", self.scenario.n_actions, weights)
         self.qnet.net.to(device).eval()
         self.device = device
         sigma_delta = m.kind == "sigma_delta"

@@ -8,7 +8,6 @@ from omegaconf import OmegaConf
 
 from . import agent as A
 from .checkpoints import last_weights, load_checkpoint
-from .cli import _one_line
 from .config import Config, panels, validate
 from .task import grid_starts
 from .errors import ConfigError, RunError
@@ -90,14 +89,10 @@ def reevaluate(argv: list[str]) -> dict:
     run, overrides = parse_args(argv)
     cfg, payload = load_run(run, overrides)
     scene = A.make_scene(cfg)
-    probe = A.make_train_env(cfg, scene, num_envs=1)
-    actor, qnet = A.make_actor(cfg, probe.action_spec)
-    probe.close()
     weights, selected = trained_weights(run, cfg, payload, with_info=True)
-    try:
-        qnet.net.load_state_dict(weights)
-    except (RuntimeError, KeyError) as exc:
-        raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {_one_line(exc)}") from None
+    probe = A.make_train_env(cfg, scene, num_envs=1)
+    actor, qnet = A.make_actor(cfg, probe.action_spec, weights)
+    probe.close()
     scenario = A.run_scenario(cfg)
     starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
     with torch.no_grad():

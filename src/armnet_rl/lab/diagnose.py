@@ -32,8 +32,8 @@ from matplotlib.figure import Figure
 
 from .. import agent as A
 from ..allocator import tune_malloc
-from ..cli import _one_line, exit_on_user_error
-from ..errors import ConfigError, RunError
+from ..cli import exit_on_user_error
+from ..errors import ConfigError
 from ..evaluation import evaluate, select_starts
 from ..files import save_figure, write_json
 from ..overrides import help_text, split_args
@@ -71,12 +71,8 @@ def diagnose(argv: list[str]) -> dict:
     scene = A.make_scene(cfg)
     scenario = A.run_scenario(cfg)
     probe = A.make_train_env(cfg, scene, num_envs=1)
-    actor, qnet = A.make_actor(cfg, probe.action_spec)
+    actor, qnet = A.make_actor(cfg, probe.action_spec, trained_weights(run, cfg, payload))
     probe.close()
-    try:
-        qnet.net.load_state_dict(trained_weights(run, cfg, payload))
-    except (RuntimeError, KeyError) as exc:
-        raise RunError(f"the checkpoint's weights do not fit model={cfg.model.kind}: {_one_line(exc)}") from None
     starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
     with torch.no_grad():
         res = evaluate(cfg, actor, qnet, scene, starts, count_activity=False, trace=True)

@@ -26,7 +26,7 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from matplotlib.figure import Figure
@@ -35,7 +35,7 @@ from .options import Option, parse
 from ..checkpoints import FRAME_ROWS_DIR
 from ..cli import exit_on_user_error
 from ..errors import ConfigError
-from ..files import save_figure, write_text
+from ..files import copy_file, save_figure, write_text
 from ..panel_drawing import STYLES
 from ..reevaluate import ship_policy
 from ..scene import builtin_panel
@@ -213,8 +213,9 @@ def run_missing(suite: str, rows: list[Row], seeds: tuple[int, ...] | None, out:
                 if dry_run:
                     continue
                 d.mkdir(parents=True, exist_ok=True)
-                with open(d / "commit.txt", "a") as f:  # the code this run trained with (one line per start)
-                    f.write(_commit() + "\n")
+                # The code this run trained with, one line per start (rewritten whole: atomic).
+                commits = d / "commit.txt"
+                write_text(commits, (commits.read_text() if commits.is_file() else "") + _commit() + "\n")
                 log = open(d / "stdout.log", "a")
                 proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
                 running.append((proc, log, row, seed, d, time.time()))
@@ -582,7 +583,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
             src = Path(s["results"][0]["_dir"]) / "final_positions.png"
             if src.is_file():
                 dst = figures / f"{suite}_{s['row'].name}_final_positions.png"
-                shutil.copyfile(src, dst)
+                copy_file(src, dst)
                 fig_lines.append(f"![{s['row'].label}](figures/{dst.name})")
     curves = learning_curves(stats, figures / f"{suite}_learning_curves.png")
     pareto = pareto_figure(stats, figures / f"{suite}_pareto.png") if suite == "sparsity" else None

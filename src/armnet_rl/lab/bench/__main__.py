@@ -17,9 +17,12 @@ COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(usage())
+        return 0
     if not argv or argv[0] not in COMMANDS:
         got = argv[0] if argv else "nothing"
-        print(f"error: bench command must be one of {', '.join(COMMANDS)}, got {got!r}", file=sys.stderr)
+        print(f"error: bench command must be one of {', '.join(COMMANDS)}, got {got!r} (--help)", file=sys.stderr)
         return 2
     # TorchRL logs its storages' sizes on stdout, where the JSON goes; it reads the level when imported.
     os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
@@ -29,6 +32,16 @@ def main(argv: list[str] | None = None) -> int:
         result = module.main(argv[1:])
     print(json.dumps(result, indent=2))
     return 0
+
+
+def usage() -> str:
+    """Each benchmark with the first line of its module's docstring (``bench CMD --help``: its options)."""
+    lines = [f"usage: python -m armnet_rl.lab.bench {{{','.join(COMMANDS)}}} [key=value ...]", ""]
+    for name in COMMANDS:
+        doc = (importlib.import_module(f"armnet_rl.lab.bench.{name}_bench").__doc__ or "").strip().splitlines()
+        lines.append(f"  {name:<11} {doc[0].split(': ', 1)[-1] if doc else ''}")
+    lines.append("\nEach prints one JSON object; python -m armnet_rl.lab.bench CMD --help lists CMD's options.")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -71,7 +71,7 @@ def run_armnet_rl(frames: int, eval_every: int, eval_starts: int, seed: int) -> 
     with tempfile.TemporaryDirectory() as d:
         result = run(cfg, d)
         rows = [r.split(",") for r in (Path(d) / "metrics.csv").read_text().splitlines()]
-    header, rows = rows[0], [dict(zip(rows[0], r)) for r in rows[1:]]
+    rows = [dict(zip(rows[0], r)) for r in rows[1:]]  # the first row is the header
     curve = [[int(r["frames"]), float(r["success_rate"]), float(r["train_s"])] for r in rows if r["success_rate"]]
     return {"train_s": float(rows[-1]["train_s"]), "frames": int(rows[-1]["frames"]), "curve": curve,
             "bytes_per_transition": result["buffer_bytes_per_transition"], "parameters": _count(_armnet())}
