@@ -59,7 +59,7 @@ from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from .config import panels, parse_panel
+from .config import EnvConfig, ExplorationConfig, LossConfig, ModelConfig, OptimConfig, SceneConfig, panels, parse_panel
 from .envs import make_env
 from .errors import DivergedError, RunError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
@@ -87,10 +87,10 @@ __all__ = [
 
 
 # ---------------------------------------------------------------------- env
-def make_scene(cfg, panel: str | None = None) -> PanelScene:
+def make_scene(s: SceneConfig, panel: str | None = None) -> PanelScene:
     """The built-in panel (``env.scene.seed`` and ``.style``, or ``panel``, ``"STYLE-SEED"``), or the
-    user's photo when ``env.scene.image`` is set, resampled to ``env.scene.px_per_cm`` when that is given."""
-    s = cfg.env.scene
+    user's photo when ``env.scene.image`` is set, resampled to ``env.scene.px_per_cm`` when that is given.
+    ``s``: the run's ``cfg.env.scene``."""
     extra = {} if s.pad_px is None else {"pad_px": s.pad_px}
     if s.image is not None:
         scene = PanelScene.from_file(s.image, s.annotation, **extra)
@@ -100,32 +100,30 @@ def make_scene(cfg, panel: str | None = None) -> PanelScene:
     return scene if s.px_per_cm is None else scene.rescaled(s.px_per_cm)
 
 
-def make_train_scenes(cfg, scene: PanelScene) -> PanelScene | list[PanelScene]:
+def make_train_scenes(s: SceneConfig, scene: PanelScene) -> PanelScene | list[PanelScene]:
     """The panels training episodes are drawn on: ``scene`` (the run's :func:`make_scene`), or one
-    per entry of ``env.scene.panels``, ``scene`` reused where it is one of them."""
-    s = cfg.env.scene
+    per entry of ``env.scene.panels`` (``s``: ``cfg.env.scene``), ``scene`` reused where it is one of them."""
     names = panels(s.panels, "env.scene.panels")
     if not names:
         return scene
     own = f"{s.style}-{s.seed}"
-    return [scene if name == own else make_scene(cfg, name) for name in names]
+    return [scene if name == own else make_scene(s, name) for name in names]
 
 
-def scenario_overrides(cfg) -> dict:
-    e = cfg.env
+def scenario_overrides(e: EnvConfig) -> dict:
     return dict(step_cm=e.step_cm, success_radius_cm=e.success_radius_cm, max_steps=e.max_steps,
                 final_reward_scale=e.final_reward_scale, success_reward=e.success_reward)
 
 
-def run_scenario(cfg, view_cm: float | None = None) -> Scenario:
-    """The run's scenario (``env.scenario`` with the config's overrides), or it played at one
-    view side ``view_cm`` (cm; see :meth:`Scenario.at_view`)."""
-    scenario = scenario_from(cfg.env.scenario, **scenario_overrides(cfg))
-    if cfg.env.actions == "fine":
+def run_scenario(e: EnvConfig, view_cm: float | None = None) -> Scenario:
+    """The run's scenario (``e``: ``cfg.env``; ``env.scenario`` with the config's overrides), or it
+    played at one view side ``view_cm`` (cm; see :meth:`Scenario.at_view`)."""
+    scenario = scenario_from(e.scenario, **scenario_overrides(e))
+    if e.actions == "fine":
         # A quarter step (1 cm in the far view) puts the lattice 4x finer; the success radius
         # shrinks with it, to just above the farthest a target can be from that lattice.
         fine = scenario.step_cm / 4
-        radius = cfg.env.success_radius_cm or 0.75 * fine
+        radius = e.success_radius_cm or 0.75 * fine
         scenario = replace(scenario, fine_step_cm=fine, success_radius_cm=radius)
     return scenario if view_cm is None else scenario.at_view(view_cm)
 
@@ -151,13 +149,13 @@ def learner_window(cfg) -> int:
     return cfg.seq.window or cfg.seq.max_len
 
 
-def move_px(cfg) -> int:
-    """The camera's move in observation pixels (4: a step of a tenth of the view on 40 px).
+def move_px(e: EnvConfig) -> int:
+    """The camera's move in observation pixels (4: a step of a tenth of the view on 40 px; ``e``: ``cfg.env``).
 
     Motion compensation needs a whole multiple of 4 px; ``training.run`` refuses anything else at
     start-up with a :class:`~armnet_rl.config.ConfigError`."""
-    scenario = run_scenario(cfg)
-    return int(round(scenario.step_cm / scenario.view_cm * cfg.env.obs_size))
+    scenario = run_scenario(e)
+    return int(round(scenario.step_cm / scenario.view_cm * e.obs_size))
 
 
 def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None,
@@ -169,7 +167,7 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
     if isinstance(start, str) and start == "random":
         start = RandomStarts(cfg.env.near_starts, cfg.env.near_start_cm)
     return make_env(
-        run_scenario(cfg, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
+        run_scenario(cfg.env, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
         frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,
         seed=seed, window=learner_window(cfg) if needs_window(cfg) else None, augment=augment or cfg.env.augment,
         motion=bool(cfg.model.motion_compensation) and cfg.model.kind == "sigma_delta",
@@ -206,10 +204,9 @@ class WindowQNet(TensorDictModuleBase):
         return td
 
 
-def input_threshold(cfg) -> float:
+def input_threshold(m: ModelConfig) -> float:
     """The input layer's threshold in pixel units (pixels in [0, 1]): ``model.input_levels / 255``
-    when the grey-level form is given, else ``model.input_threshold``."""
-    m = cfg.model
+    when the grey-level form is given, else ``model.input_threshold`` (``m``: ``cfg.model``)."""
     return m.input_threshold if m.input_levels is None else m.input_levels / 255.0
 
 
@@ -219,10 +216,10 @@ def make_run_qnet(cfg, seq: str, n_actions: int, weights: dict | None = None):
     m = cfg.model
     qnet = make_qnet(
         m.kind, seq, in_channels=1 if cfg.env.grey else 3, image_size=cfg.env.obs_size, n_actions=n_actions,
-        threshold=m.threshold, input_threshold=input_threshold(cfg), learnable_threshold=m.learnable_threshold,
+        threshold=m.threshold, input_threshold=input_threshold(m), learnable_threshold=m.learnable_threshold,
         scale_grad=m.scale_grad, tau_grad=m.tau_grad, max_len=cfg.seq.max_len,
         dense_activation=m.dense_activation, quantize_weights=m.quantize_weights, netx_value_scale=m.netx_value_scale,
-        motion_compensation=m.motion_compensation, move_px=move_px(cfg) if m.motion_compensation else 4,
+        motion_compensation=m.motion_compensation, move_px=move_px(cfg.env) if m.motion_compensation else 4,
         # The stored-state learner keeps the references, not running sums that older weights summed.
         reference_state=stores_state(cfg),
     )
@@ -282,9 +279,8 @@ def make_value_network(cfg, qnet, action_spec) -> QValueActor:
     return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
 
 
-def make_exploration(cfg, actor, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
-    """Epsilon-greedy policy; call ``egreedy.step(frames)`` as frames are collected."""
-    e = cfg.exploration
+def make_exploration(e: ExplorationConfig, actor, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
+    """Epsilon-greedy policy (``e``: ``cfg.exploration``); call ``egreedy.step(frames)`` as frames are collected."""
     egreedy = EGreedyModule(action_spec, eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames)
     return TensorDictSequential(actor, egreedy), egreedy
 
@@ -367,27 +363,27 @@ def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None,
     )
 
 
-def make_loss(cfg, value_network) -> tuple[DQNLoss, HardUpdate]:
-    loss = DQNLoss(
-        value_network, loss_function=cfg.loss.loss_function, delay_value=True, double_dqn=cfg.loss.double_dqn,
-    )
-    loss.make_value_estimator(gamma=cfg.loss.gamma)
+def make_loss(c: LossConfig, value_network) -> tuple[DQNLoss, HardUpdate]:
+    """TorchRL's DQN loss with its hard target update (``c``: ``cfg.loss``)."""
+    loss = DQNLoss(value_network, loss_function=c.loss_function, delay_value=True, double_dqn=c.double_dqn)
+    loss.make_value_estimator(gamma=c.gamma)
     # HardUpdate copies on every (N + 1)-th call of step(): N = period - 1 gives the period.
-    target = HardUpdate(loss, value_network_update_interval=cfg.loss.target_update_period - 1)
+    target = HardUpdate(loss, value_network_update_interval=c.target_update_period - 1)
     return loss, target
 
 
-def make_optimizer(cfg, loss) -> torch.optim.Optimizer:
-    return torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+def make_optimizer(o: OptimConfig, loss) -> torch.optim.Optimizer:
+    """Adam on the loss module's parameters (``o``: ``cfg.optim``)."""
+    return torch.optim.Adam(loss.parameters(), lr=o.lr, weight_decay=o.weight_decay)
 
 
-def make_weight_average(cfg, qnet) -> AveragedModel | None:
+def make_weight_average(decay: float, qnet) -> AveragedModel | None:
     """The moving average of the network's weights that evaluations use (``eval.ema_decay > 0``),
     torch's ``AveragedModel`` with an EMA rule: ``avg = decay x avg + (1 - decay) x w`` after each
-    optimisation step; None when off."""
-    if not cfg.eval.ema_decay:
+    optimisation step; None when off (``decay``: ``cfg.eval.ema_decay``)."""
+    if not decay:
         return None
-    return AveragedModel(qnet.net, multi_avg_fn=get_ema_multi_avg_fn(cfg.eval.ema_decay), use_buffers=True)
+    return AveragedModel(qnet.net, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 # ---------------------------------------------------------------------- the learner

@@ -116,7 +116,7 @@ class ArmController:
         self.size = int(cfg.env.obs_size)
         self.grey = bool(cfg.env.grey)
         m = cfg.model
-        self.scenario = run_scenario(cfg)
+        self.scenario = run_scenario(cfg.env)
         self.qnet = make_run_qnet(cfg, "variable", self.scenario.n_actions, weights)
         self.qnet.net.to(device).eval()
         self.device = device
@@ -290,7 +290,7 @@ def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int,
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
     """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
-    scenario = run_scenario(controller.cfg)
+    scenario = run_scenario(controller.cfg.env)
     rng = np.random.default_rng(seed)
     finals, paths = [], []
     for start in starts:
@@ -331,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         if n < 1:
             raise ConfigError(f"starts={n} is not valid: expected an integer >= 1")
         controller = ArmController(args["run"], max_steps=max_steps, overrides=overrides)
-        scene = make_scene(controller.cfg)  # e.g. a run trained on a photo that has moved since
+        scene = make_scene(controller.cfg.env.scene)  # e.g. a run trained on a photo that has moved since
     starts = edge_starts(scene, n)
     out = {}
     for faults in (False, True):

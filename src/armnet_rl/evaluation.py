@@ -103,7 +103,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     and ``per_start`` arrays (``start_px``, ``final_px``, ``error_cm``, ``success``, ``steps``,
     ``fewest_steps``).
     """
-    scenario = run_scenario(cfg, view_cm)
+    scenario = run_scenario(cfg.env, view_cm)
     if starts is None:
         starts = grid_starts(scene, scenario)
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -240,7 +240,7 @@ _BY_KEYS = ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_c
 def evaluate_panels(cfg, actor, qnet, scenes: dict[str, PanelScene], starts: int | None) -> dict:
     """The grid evaluation on each of ``scenes`` (``eval.panels``, by name: panels the run did not
     train on), each on its own grid, subsampled to ``starts`` as the run's: ``{"<name>": {success_rate, ...}}``."""
-    scenario = run_scenario(cfg)
+    scenario = run_scenario(cfg.env)
     out = {}
     for name, scene in scenes.items():
         r = evaluate(cfg, actor, qnet, scene, select_starts(grid_starts(scene, scenario), starts))
@@ -261,7 +261,7 @@ def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, bat
     (their rows are auto-reset steps the policy did not act on). ``augment``: the camera faults,
     default ``eval.augment``.
     """
-    scenario = run_scenario(cfg, view_cm)
+    scenario = run_scenario(cfg.env, view_cm)
     for lo in range(0, len(starts), batch):
         chunk = starts[lo : lo + batch]
         env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=augment or cfg.eval.augment, seed=lo,
@@ -333,7 +333,7 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
     out = {k: v for k, v in res.items() if k != "per_start"}
     out.update(model=cfg.model.kind, seq=cfg.seq.mode, env=cfg.env.scenario, frames=int(frames), seed=int(cfg.seed),
                threshold=float(cfg.model.threshold) if cfg.model.kind == "sigma_delta" else None,
-               input_threshold=float(input_threshold(cfg)) if cfg.model.kind == "sigma_delta" else None,
+               input_threshold=float(input_threshold(cfg.model)) if cfg.model.kind == "sigma_delta" else None,
                scene=cfg.env.scene.image or builtin_name(cfg.env.scene.seed, str(cfg.env.scene.style)),
                augment=cfg.env.augment, eval_augment=cfg.eval.augment)
     if cfg.env.scene.panels:
@@ -376,7 +376,7 @@ def trajectory(cfg, actor, qnet, scene: PanelScene, start_px) -> dict:
     uint8 (the newest camera frame at each position), ``actions`` ``[T]`` (0 up, 1 down, 2
     left, 3 right; 4-7 the fine moves, ``envs.FINE_ACTIONS``), ``distance_cm`` ``[T + 1]`` and ``success``.
     """
-    scenario = run_scenario(cfg)
+    scenario = run_scenario(cfg.env)
     env = make_train_env(cfg, scene, num_envs=1, start=np.asarray(start_px, dtype=np.float64).reshape(1, 2))
     if hasattr(qnet, "make_tensordict_primer"):
         env.append_transform(qnet.make_tensordict_primer())

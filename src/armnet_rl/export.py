@@ -290,8 +290,8 @@ def play_netx_episodes(cfg, qnet, episodes: int = CHECK_EPISODES) -> tuple[list[
         raise ValueError(f"the netx check needs the variable-mode sigma-delta Q-module, got {type(qnet).__name__}")
     # The episodes are played in variable mode on the CPU, whatever the run trained with.
     cfg = OmegaConf.merge(cfg, {"seq": {"mode": "variable"}, "device": "cpu"})
-    scene = make_scene(cfg)
-    scenario = run_scenario(cfg)
+    scene = make_scene(cfg.env.scene)
+    scenario = run_scenario(cfg.env)
     starts = select_starts(grid_starts(scene, scenario), episodes)
     n = len(starts)
     was_training = qnet.training

@@ -88,12 +88,12 @@ def ship_policy(run: Path, dest: Path) -> Path:
 def reevaluate(argv: list[str]) -> dict:
     run, overrides = parse_args(argv)
     cfg, payload = load_run(run, overrides)
-    scene = A.make_scene(cfg)
+    scene = A.make_scene(cfg.env.scene)
     weights, selected = trained_weights(run, cfg, payload, with_info=True)
     probe = A.make_train_env(cfg, scene, num_envs=1)
     actor, qnet = A.make_actor(cfg, probe.action_spec, weights)
     probe.close()
-    scenario = A.run_scenario(cfg)
+    scenario = A.run_scenario(cfg.env)
     starts = select_starts(grid_starts(scene, scenario), cfg.eval.starts)
     with torch.no_grad():
         res = evaluate(cfg, actor, qnet, scene, starts)
@@ -104,7 +104,7 @@ def reevaluate(argv: list[str]) -> dict:
             summary["by_view"] = evaluate_views(cfg, actor, qnet, scene, starts)
     if cfg.eval.panels:
         with torch.no_grad():
-            scenes = {name: A.make_scene(cfg, name) for name in panels(cfg.eval.panels)}
+            scenes = {name: A.make_scene(cfg.env.scene, name) for name in panels(cfg.eval.panels)}
             summary["by_panel"] = evaluate_panels(cfg, actor, qnet, scenes, cfg.eval.starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"

@@ -65,18 +65,18 @@ def seed_everything(seed: int) -> None:
 def build(cfg, run_dir: Path) -> Parts:
     """All parts of a run, from its config."""
     seed_everything(cfg.seed)
-    scene = A.make_scene(cfg)
-    env = A.make_train_env(cfg, A.make_train_scenes(cfg, scene), seed=cfg.seed)
+    scene = A.make_scene(cfg.env.scene)
+    env = A.make_train_env(cfg, A.make_train_scenes(cfg.env.scene, scene), seed=cfg.seed)
     actor, qnet = A.make_actor(cfg, env.action_spec)
-    policy, egreedy = A.make_exploration(cfg, actor, env.action_spec)
+    policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec)
     collector = A.make_collector(cfg, env, policy)
     value = A.make_value_network(cfg, qnet, env.action_spec)
-    loss, target = A.make_loss(cfg, value)
-    optim = A.make_optimizer(cfg, loss)
+    loss, target = A.make_loss(cfg.loss, value)
+    optim = A.make_optimizer(cfg.optim, loss)
     frames, states = A.make_frame_store(cfg, run_dir), A.make_state_store(cfg, run_dir)
     buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
     agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states,
-                    average=A.make_weight_average(cfg, qnet))
+                    average=A.make_weight_average(cfg.eval.ema_decay, qnet))
     return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
 
 
@@ -130,9 +130,9 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         if (run_dir / ".hydra").is_dir():
             save_yaml(cfg, run_dir / ".hydra" / "config.yaml")
     validate(cfg)
-    if cfg.model.motion_compensation and A.move_px(cfg) % 4:
+    if cfg.model.motion_compensation and A.move_px(cfg.env) % 4:
         raise ConfigError(f"model.motion_compensation=true needs a move of a multiple of 4 px of the {cfg.env.obs_size} px "
-                          f"view: env.step_cm={A.run_scenario(cfg).step_cm} gives {A.move_px(cfg)} px")
+                          f"view: env.step_cm={A.run_scenario(cfg.env).step_cm} gives {A.move_px(cfg.env)} px")
     p = build(cfg, run_dir)
     for v in cfg.eval.views_cm:
         Camera(p.scene, v, out_size=cfg.env.obs_size)  # a view that does not fit fails now, not after training
@@ -241,7 +241,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     With ``eval.select_best`` it evaluates the weights that did best on the validation starts
     (the network is left with them, and ``checkpoints/best.pt`` holds them).
     """
-    scenario = A.run_scenario(cfg)
+    scenario = A.run_scenario(cfg.env)
     starts = select_starts(grid_starts(p.scene, scenario), cfg.eval.starts)
     selected = {"frames": int(frames), "rule": "last"}
     if p.agent.average is not None:
@@ -265,7 +265,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
     if cfg.eval.panels:
-        scenes = {name: A.make_scene(cfg, name) for name in panels(cfg.eval.panels)}
+        scenes = {name: A.make_scene(cfg.env.scene, name) for name in panels(cfg.eval.panels)}
         summary["by_panel"] = evaluate_panels(cfg, p.actor, p.qnet, scenes, cfg.eval.starts)
     if A.is_stateful(cfg):
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))

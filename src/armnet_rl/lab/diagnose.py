@@ -68,8 +68,8 @@ def diagnose(argv: list[str]) -> dict:
     run = Path(own["run"])
     dest = Path(own["out"]) if own["out"] else run
     cfg, payload = load_run(run, overrides)
-    scene = A.make_scene(cfg)
-    scenario = A.run_scenario(cfg)
+    scene = A.make_scene(cfg.env.scene)
+    scenario = A.run_scenario(cfg.env)
     probe = A.make_train_env(cfg, scene, num_envs=1)
     actor, qnet = A.make_actor(cfg, probe.action_spec, trained_weights(run, cfg, payload))
     probe.close()

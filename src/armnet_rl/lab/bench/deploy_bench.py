@@ -95,7 +95,7 @@ def _measure(args) -> dict:
         probe = ArmController(run, max_steps=args.steps)
         engines = ("events", "dense") if probe.cfg.model.kind == "sigma_delta" else ("dense",)
         ctls = {e: ArmController(run, max_steps=args.steps, engine=e) for e in engines}
-        scene = make_scene(probe.cfg)
+        scene = make_scene(probe.cfg.env.scene)
         w, h = scene.size_px
         rng = np.random.default_rng(0)
         starts = np.stack([rng.uniform(0, w, args.starts), rng.uniform(0, h, args.starts)], 1).round()

@@ -93,7 +93,7 @@ def run_sb3(frames: int, eval_every: int, eval_starts: int, seed: int) -> dict:
     except ImportError:
         raise ConfigError("bench peer needs Stable-Baselines3: pip install -e '.[peer]'") from None
     cfg = _config(_settings(frames, eval_every, eval_starts, seed))
-    scene, scenario = make_scene(cfg), run_scenario(cfg)
+    scene, scenario = make_scene(cfg.env.scene), run_scenario(cfg.env)
     starts = validation_starts(type("P", (), {"scene": scene})(), cfg)
 
     class ArmNetFeatures(BaseFeaturesExtractor):
