@@ -28,7 +28,7 @@ from .augment import PRESETS
 from .errors import ConfigError
 from .models import DENSE_ACTIVATIONS, KINDS
 from .panel_drawing import STYLES
-from .task import SCENARIOS
+from .task import SCENARIOS, SEQS
 
 __all__ = ["Choice", "Config", "ConfigError", "panels", "parse_panel", "register", "validate"]
 
@@ -58,7 +58,7 @@ PanelStyle = _choice("PanelStyle", STYLES)
 ActionSet = _choice("ActionSet", ("paper", "fine"))  # fine: Scenario.fine_step_cm, set by the factories
 ModelKind = _choice("ModelKind", KINDS)
 DenseActivation = _choice("DenseActivation", DENSE_ACTIVATIONS)
-SeqMode = _choice("SeqMode", ("fixed", "variable"))  # the env's frames and the Q-network's unroll (qnet.SEQS)
+SeqMode = _choice("SeqMode", SEQS)  # the env's frames and the Q-network's unroll
 Learner = _choice("Learner", ("window", "stored"))
 Storage = _choice("Storage", ("memory", "memmap"))
 LossFunction = _choice("LossFunction", ("smooth_l1", "l2"))

@@ -25,7 +25,7 @@ from torchrl.envs.libs.gym import GymWrapper
 
 from .errors import ConfigError
 from .scene import PanelScene
-from .task import PanelTask, Scenario, build_task
+from .task import SEQS, PanelTask, Scenario, build_task
 
 __all__ = ["PanelCenteringEnv", "PanelCenteringVectorEnv", "make_env"]
 
@@ -218,8 +218,8 @@ def make_env(
             motion-compensated network.
         Other args as :class:`PanelCenteringVectorEnv`.
     """
-    if seq not in ("fixed", "variable"):
-        raise ConfigError(f"seq must be 'fixed' or 'variable', got {seq!r}")
+    if seq not in SEQS:
+        raise ConfigError(f"seq must be one of {SEQS}, got {seq!r}")
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ConfigError(f"frames must be an integer >= 1, got {frames!r}")
     vec = PanelCenteringVectorEnv(num_envs, scenario, scene, start=start, obs_size=obs_size, grey=grey,

@@ -62,8 +62,8 @@ from torchrl.modules import recurrent_mode
 from .errors import ConfigError
 from .models import KINDS, ArmNet
 from .sdnn import NO_MOVE, ActivityCounter, EventCost
+from .task import SEQS
 
-SEQS = ("fixed", "variable")
 MOVE_KEY = "move"  # [*B] int64: the camera's move before this frame (-1: none)
 MOVES_KEY = "moves"  # [*B, L] int64: the move before each frame of a stack or window
 STATE_KEY = "sd_state"

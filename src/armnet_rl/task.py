@@ -18,7 +18,7 @@ from .camera import Camera
 from .errors import ConfigError
 from .scene import PanelScene, builtin_panel
 
-__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "Scenario", "PanelTask", "RandomStarts", "build_task", "grid_starts",
+__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTask", "RandomStarts", "build_task", "grid_starts",
            "scenario_from"]
 
 #: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
@@ -149,6 +149,11 @@ SCENARIOS: dict[str, Scenario] = {
         views_cm=tuple(float(v) for v in range(20, 41)),
     ),
 }
+
+#: How a decision sees the task (``seq.mode``): a stack of the last frames (``fixed``, the env
+#: stacks them) or the newest frame, with the network's state carried (``variable``). The env,
+#: the Q-network and the config take this one list.
+SEQS = ("fixed", "variable")
 
 
 def scenario_from(scenario: str | Scenario = "far", **overrides) -> Scenario:

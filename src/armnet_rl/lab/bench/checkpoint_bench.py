@@ -21,6 +21,8 @@ from hydra import compose, initialize_config_dir
 
 from ...config import register
 from ...errors import ConfigError
+from ...models import KINDS
+from ...task import SEQS
 from ...overrides import CONF_DIR
 from ...training import run
 from ..options import Option, parse
@@ -57,8 +59,8 @@ def bench(model: str, seq: str, frames: int, every: int, threads: int) -> dict:
 
 
 OPTIONS = {
-    "model": Option("ann", choices=("ann", "sigma_delta")),
-    "seq": Option("variable", choices=("fixed", "variable")),
+    "model": Option("ann", choices=KINDS),
+    "seq": Option("variable", choices=SEQS),
     "frames": Option(40_000, "frames of the run", minimum=1),
     "every": Option(10_000, "frames between checkpoints (the default's)", minimum=1),
     "threads": Option(1, "torch threads", minimum=1),

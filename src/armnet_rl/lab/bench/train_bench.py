@@ -24,6 +24,8 @@ from omegaconf import OmegaConf
 
 from ...agent import updates_per_batch
 from ...config import Config
+from ...models import KINDS
+from ...task import SEQS
 from ...training import build
 from ..options import Option, parse
 
@@ -78,7 +80,7 @@ def bench_one(model: str, seq: str, frames: int, threads: int, num_envs: int | N
             "frames": done, "updates_per_frame": n_updates / cfg.collector.frames_per_batch}
 
 
-COMBOS = [(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")] + [("sigma_delta", "robot")]
+COMBOS = [(m, s) for m in KINDS for s in SEQS] + [("sigma_delta", "robot")]
 OPTIONS = {
     "frames": Option(1600, "frames timed per combination", minimum=1),
     "threads": Option(torch.get_num_threads(), "torch threads", minimum=1),
