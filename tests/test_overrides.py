@@ -50,4 +50,9 @@ def test_tool_options_are_split_from_the_overrides():
     assert own == {"run": "outputs/x", "starts": "3"} and overrides == ["env=close"]
     with pytest.raises(ConfigError, match="argument 'netx' is not valid: expected key=value"):
         split_args(["netx"], {"run": None})
+    # A tool's own value in Hydra's grammar, as train.py reads hydra.run.dir: quotes come off,
+    # a number keeps its text.
+    assert split_args(["run='my runs/a'", "starts=1.50"], {"run": None, "starts": 8})[0] == {"run": "my runs/a", "starts": "1.50"}
+    with pytest.raises(ConfigError, match="run=a\\(1 is not valid"):
+        split_args(["run=a(1"], {"run": None})
     assert groups()["env"] == ["close", "far", "varying"] and "robot" in groups()["seq"]

@@ -42,14 +42,22 @@ def groups() -> dict[str, list[str]]:
 
 def split_args(argv: list[str], own: dict[str, object]) -> tuple[dict[str, str], list[str]]:
     """Split a tool's command line into its own ``key=value`` arguments (``own``: their defaults)
-    and the config overrides. Every argument must have the form ``key=value``."""
+    and the config overrides. Every argument must have the form ``key=value``; a tool's own value
+    is read in Hydra's grammar too (``run='a dir'`` is the string ``a dir``) and returned as text."""
     mine, given, overrides = dict(own), {}, []
+    parser = OverridesParser.create()
     for arg in argv:
         key, eq, value = arg.partition("=")
         if not eq:
             raise ConfigError(f"argument {arg!r} is not valid: expected key=value (a tool option such as "
                               f"{', '.join(f'{k}=' for k in own)} or a config override such as env=close)")
         if key in own:
+            try:
+                parsed = parser.parse_overrides([arg])[0].value()
+            except HydraException as exc:
+                raise ConfigError(f"{arg} is not valid: {str(exc).splitlines()[0]}") from None
+            if isinstance(parsed, str):
+                value = parsed  # unquoted; a number or a list keeps the text as typed
             if key in given:
                 raise ConfigError(f"{key}= is given twice ({given[key]!r} and {value!r}): expected it once")
             mine[key] = given[key] = value
