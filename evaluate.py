@@ -23,7 +23,7 @@ from armnet_rl.reevaluate import reevaluate
 
 
 def main(argv: list[str]) -> int:
-    if argv and argv[0] in ("-h", "--help"):
+    if any(a in ("-h", "--help") for a in argv):
         print(help_text("python evaluate.py", {"run": "PATH"}))
         return 0
     tune_malloc()

@@ -233,7 +233,7 @@ def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo):
     assert ev["seq"] == "variable" and ev["n_starts"] == 12
     r = _cli("evaluate.py", f"run={tmp_path}")
     assert r.returncode == 2 and "not a run directory" in r.stderr
-    r = _cli("evaluate.py", "--help")
+    r = _cli("evaluate.py", f"run={run}", "--help")  # --help anywhere: the usage, nothing evaluated
     assert r.returncode == 0 and "env=close|far|varying" in r.stdout and "seq=fixed|robot|variable" in r.stdout
 
 

@@ -319,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     the robot protocol in simulation (``seed``: the camera faults' generator)."""
     argv = sys.argv[1:] if argv is None else argv
     own = {"run": None, "starts": 8, "max_steps": 10, "seed": 0}
-    if argv and argv[0] in ("-h", "--help"):
+    if any(a in ("-h", "--help") for a in argv):
         print(help_text("python -m armnet_rl.deploy", {k: v for k, v in own.items() if k != "run"}))
         return 0
     with exit_on_user_error():

@@ -393,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.export run=PATH format=netx [check=N]`` or ``format=onnx``, with config
     overrides: export a run's trained weights into the run (and check the netx file on N episodes)."""
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] in ("-h", "--help"):
+    if any(a in ("-h", "--help") for a in argv):
         print(help_text("python -m armnet_rl.export", {"format": "netx|onnx", "check": f"N (netx; e.g. {CHECK_EPISODES})"},
                         required=("format",)))
         return 0

@@ -139,7 +139,7 @@ def _figure(scene, per, success, max_paths: int, out: dict) -> Figure:
 
 
 def main(argv: list[str]) -> int:
-    if argv and argv[0] in ("-h", "--help"):
+    if any(a in ("-h", "--help") for a in argv):
         print(help_text("python -m armnet_rl.lab.diagnose", {"run": "PATH", "max_paths": "N (failing paths drawn, default 30)",
                                                          "out": "DIR (default: the run directory)"}))
         return 0
