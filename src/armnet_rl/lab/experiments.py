@@ -1,4 +1,4 @@
-"""Run the paper's experiments and write the results table: ``python -m armnet_rl.lab.experiments paper``.
+"""Run a suite of experiments and write its results: ``python -m armnet_rl.lab.experiments {paper,sparsity,panels}``.
 
 Each row of :data:`SUITES` is an experiment config (``conf/experiment/<name>.yaml``, which
 ``python train.py +experiment=<name>`` runs on its own) and a list of seeds. The command runs
@@ -31,7 +31,6 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from .options import Option, parse
 from ..checkpoints import FRAME_ROWS_DIR
 from ..cli import exit_on_user_error
 from ..errors import ConfigError
@@ -39,6 +38,7 @@ from ..files import copy_file, save_figure, write_text
 from ..panel_drawing import STYLES
 from ..reevaluate import ship_policy
 from ..scene import builtin_panel
+from .options import Option, parse
 
 ROOT = Path(__file__).resolve().parents[3]
 
