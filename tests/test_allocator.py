@@ -58,6 +58,42 @@ def test_a_malloc_variable_the_user_set_wins():
     assert not tuned and mmapped >= 64 << 20
 
 
+# In a fresh process: resident memory (MB) after a 256 MB block, touched and freed with a small
+# block still alive above it (a fragment, as an evaluation chunk leaves), and after
+# release_free_memory().
+TRIM_PROBE = """
+import ctypes
+from armnet_rl.allocator import release_free_memory, tune_malloc
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+def rss_mb():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096 >> 20
+tuned = tune_malloc()
+block = libc.malloc(256 << 20)
+ctypes.memset(block, 1, 256 << 20)
+fragment = libc.malloc(4096)
+libc.free(block)
+kept = rss_mb()
+released = release_free_memory()
+print(tuned, released, kept, rss_mb())
+"""
+
+
+@glibc
+@pytest.mark.parametrize("choice", ["tuned", "system"])
+def test_release_free_memory_gives_the_kept_heap_back(choice):
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "GLIBC_TUNABLES"}
+    r = subprocess.run([sys.executable, "-c", TRIM_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                       env={**clean, "ARMNET_RL_MALLOC": choice}, check=True)
+    tuned, released, kept, after = r.stdout.split()
+    assert tuned == released == str(choice == "tuned")
+    if choice == "tuned":
+        assert int(kept) - int(after) >= 200, r.stdout  # the freed block's pages went back
+    else:
+        assert int(kept) - int(after) < 50, r.stdout  # glibc had unmapped it already: nothing to give
+
+
 def test_a_bad_choice_is_a_one_line_error(monkeypatch):
     monkeypatch.setenv("ARMNET_RL_MALLOC", "fast")
     with pytest.raises(ConfigError, match=r"ARMNET_RL_MALLOC='fast' is not valid: expected one of tuned, system"):

@@ -11,6 +11,14 @@ steps, so freed blocks are reused instead of returned and faulted in again (READ
 The price is memory that a process keeps after it freed it: up to a fifth more peak resident
 memory (``make train``: 5.1-5.6 GB against 4.6), 1% where the replay buffer dominates.
 
+That kept memory fragments. Small blocks that live on (Python objects, a chunk's results) land
+between the large freed ones, so a later large block may fit in none of the free gaps and the
+heap grows again: a grid evaluation of the robot mode (state carried, 1024 starts stepped
+together) grew the heap by 0.3-0.45 GB per chunk of starts, to 12 GB resident over seven grids
+while 0.23 GB was in use. :func:`release_free_memory` (``malloc_trim``) hands the free pages back
+to the system; the evaluation calls it after each chunk, where nothing large is alive, so that
+each chunk starts again from the live memory (README, Memory).
+
 ``ARMNET_RL_MALLOC=system`` keeps glibc's defaults; so does any ``MALLOC_*`` variable
 (``MALLOC_ARENA_MAX``, ``MALLOC_TOP_PAD_``, ...) or ``GLIBC_TUNABLES`` that the user set (their
 setting wins). Elsewhere than glibc (macOS, musl) nothing changes.
@@ -23,7 +31,7 @@ import platform
 
 from .errors import ConfigError
 
-__all__ = ["tune_malloc", "TOP_PAD_BYTES"]
+__all__ = ["release_free_memory", "tune_malloc", "TOP_PAD_BYTES"]
 
 ENV = "ARMNET_RL_MALLOC"
 CHOICES = ("tuned", "system")
@@ -31,6 +39,7 @@ TOP_PAD_BYTES = 512 << 20
 # mallopt's parameters (glibc's malloc.h)
 _M_TOP_PAD = -2
 _M_MMAP_MAX = -4
+_tuned = False  # whether tune_malloc() set this process's malloc
 
 
 def _user_set_malloc() -> bool:
@@ -52,4 +61,19 @@ def tune_malloc() -> bool:
     # mallopt returns 1 on success; glibc checks both values, so a refusal is a bug here.
     if libc.mallopt(_M_MMAP_MAX, 0) != 1 or libc.mallopt(_M_TOP_PAD, TOP_PAD_BYTES) != 1:
         raise RuntimeError("glibc's mallopt refused M_MMAP_MAX=0 or M_TOP_PAD")
+    global _tuned
+    _tuned = True
+    return True
+
+
+def release_free_memory() -> bool:
+    """Give the free pages of the heap back to the system (glibc's ``malloc_trim(0)``), where
+    :func:`tune_malloc` set this process's malloc; True if it did.
+
+    Call it where no large tensor is alive (between chunks of an evaluation): it costs a few
+    milliseconds, and the pages the next chunk touches are faulted in once more.
+    """
+    if not _tuned:
+        return False
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
     return True

@@ -18,6 +18,7 @@ import torch
 from matplotlib.figure import Figure
 
 from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
+from .allocator import release_free_memory
 from .config import panels
 from .task import grid_starts
 from .files import save_figure
@@ -280,6 +281,10 @@ def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, bat
             if finished.all():
                 break
         env.close()
+        env = td = out = None
+        # The chunk's large tensors are free now: without this the tuned heap grows by
+        # fragments with each chunk (armnet_rl.allocator).
+        release_free_memory()
 
 
 def act_on_unfinished(actor, td, finished: torch.Tensor):
