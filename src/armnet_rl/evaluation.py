@@ -10,6 +10,7 @@ error that a perfect policy would reach (about 0.383 x step).
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 from pathlib import Path
 
@@ -282,8 +283,11 @@ def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, bat
                 break
         env.close()
         env = td = out = None
-        # The chunk's large tensors are free now: without this the tuned heap grows by
-        # fragments with each chunk (armnet_rl.allocator).
+        # The chunk's tensors are garbage now, some of them in reference cycles (TorchRL's env
+        # and its transforms) that only the cycle collector frees: collect them, then give the
+        # heap's free pages back. Without both, memory grew by 0.3-0.7 GB with each chunk of the
+        # robot mode (armnet_rl.allocator).
+        gc.collect()
         release_free_memory()
 
 
