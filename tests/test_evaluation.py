@@ -1,12 +1,25 @@
-"""Path optimality: the fewest moves that end an episode in success, against a breadth-first search."""
+"""Path optimality: the fewest moves that end an episode in success, against a breadth-first search;
+and what an evaluation leaves behind between its chunks of starts."""
 from __future__ import annotations
 
+import gc
+import json
+import subprocess
+import sys
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from armnet_rl.evaluation import fewest_steps
+from armnet_rl.agent import run_scenario
+from armnet_rl.envs import PanelCenteringVectorEnv
+from armnet_rl.evaluation import fewest_steps, greedy_episodes
+from armnet_rl.task import grid_starts
+from armnet_rl.training import build
+from test_training import SMALL, make_cfg
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bfs(start, target, step, radius, fine):
@@ -52,3 +65,40 @@ def test_fewest_steps_per_start_step_and_unreachable():
     assert fewest_steps(starts, target, np.array([4.0, 40.0]), np.array([1.0, 1.0])).tolist() == [10, 1]
     # A radius smaller than the lattice's gap around the target: no policy can succeed.
     assert fewest_steps(np.array([[17.0, 17.0]]), target, 10.0, 1.0).tolist() == [-1]
+
+
+def test_each_chunk_of_starts_is_freed_before_the_next(tmp_path, photo):
+    """A chunk's env (and the tensors it holds) is gone when the next chunk starts. The env sits
+    in reference cycles, which only the cycle collector frees: left to Python's own schedule, the
+    robot mode's chunks of 1024 starts piled up 0.6-0.7 GB each (armnet_rl.allocator)."""
+    cfg = make_cfg("seq=robot", *SMALL, *photo)
+    p = build(cfg, tmp_path)
+    p.env.close()
+    starts = grid_starts(p.scene, run_scenario(cfg.env))[:12]
+    alive = []
+
+    def on_reset(lo, td):  # the chunk's own env, and any earlier one not yet freed
+        alive.append(sum(type(o) is PanelCenteringVectorEnv for o in gc.get_objects()))
+
+    gc.collect()
+    before = sum(type(o) is PanelCenteringVectorEnv for o in gc.get_objects())
+    gc.disable()  # no collection but the evaluation's own
+    try:
+        greedy_episodes(cfg, p.actor, p.qnet, p.scene, starts, 4, lambda *a: None, on_reset)
+        after = sum(type(o) is PanelCenteringVectorEnv for o in gc.get_objects())
+    finally:
+        gc.enable()
+    assert alive == [before + 1] * 3 and after == before
+
+
+def test_the_eval_bench_reports_each_grid(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "eval", "starts=8", "batch=4", "panels=plain-1",
+                        "threads=1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    assert [g["panel"] for g in out["grids"]] == ["own", "plain-1"] and all(g["n_starts"] == 8 for g in out["grids"])
+    assert out["seq"] == "variable" and out["max_len"] is None  # the shipped robot-mode policy
+    assert out["after"]["peak_rss_mb"] >= out["after"]["rss_mb"] > 0
+    bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "eval", "panels=soft-1"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "panels entry 'soft-1' is not valid" in bad.stderr.strip().splitlines()[-1]

@@ -11,13 +11,13 @@ steps, so freed blocks are reused instead of returned and faulted in again (READ
 The price is memory that a process keeps after it freed it: up to a fifth more peak resident
 memory (``make train``: 5.1-5.6 GB against 4.6), 1% where the replay buffer dominates.
 
-That kept memory fragments. Small blocks that live on (Python objects, a chunk's results) land
-between the large freed ones, so a later large block may fit in none of the free gaps and the
-heap grows again: a grid evaluation of the robot mode (state carried, 1024 starts stepped
-together) grew the heap by 0.3-0.45 GB per chunk of starts, to 12 GB resident over seven grids
-while 0.23 GB was in use. :func:`release_free_memory` (``malloc_trim``) hands the free pages back
-to the system; the evaluation calls it after each chunk, where nothing large is alive, so that
-each chunk starts again from the live memory (README, Memory).
+Two things let an evaluation's memory pile up, chunk after chunk of starts (the robot mode, 1024
+starts stepped together, 12 GB resident over the seven grids of a run's final evaluation):
+a chunk's env and its tensors sit in reference cycles that only Python's cycle collector frees,
+on its own schedule (in use after two chunks: 0.18 -> 0.90 -> 1.50 GB); and the heap keeps what
+is freed (free after six chunks: 3.1 GB). The evaluation collects after each chunk and then calls
+:func:`release_free_memory` (``malloc_trim``), which hands the heap's free pages back to the
+system, so that each chunk starts again from the live memory (README, Memory).
 
 ``ARMNET_RL_MALLOC=system`` keeps glibc's defaults; so does any ``MALLOC_*`` variable
 (``MALLOC_ARENA_MAX``, ``MALLOC_TOP_PAD_``, ...) or ``GLIBC_TUNABLES`` that the user set (their

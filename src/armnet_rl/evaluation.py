@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from .agent import input_threshold, learner_window, make_learner_qnet, make_train_env, needs_window, run_scenario
+from .agent import (input_threshold, learner_window, make_learner_qnet, make_scene, make_train_env, needs_window,
+                    run_scenario)
 from .allocator import release_free_memory
 from .config import panels
 from .task import grid_starts
@@ -239,12 +240,15 @@ _BY_KEYS = ("success_rate", "mean_error_cm", "median_error_cm", "lattice_limit_c
             "step_cm", "synops_exact_per_decision")
 
 
-def evaluate_panels(cfg, actor, qnet, scenes: dict[str, PanelScene], starts: int | None) -> dict:
-    """The grid evaluation on each of ``scenes`` (``eval.panels``, by name: panels the run did not
-    train on), each on its own grid, subsampled to ``starts`` as the run's: ``{"<name>": {success_rate, ...}}``."""
+def evaluate_panels(cfg, actor, qnet, names: list[str], starts: int | None) -> dict:
+    """The grid evaluation on each built-in panel of ``names`` (``eval.panels``, ``STYLE-SEED``:
+    panels the run did not train on), each on its own grid, subsampled to ``starts`` as the run's:
+    ``{"<name>": {success_rate, ...}}``. One panel's scene is built at a time, and let go before
+    the next (at 100 px/cm a scene and its camera tables take about 0.7 GB)."""
     scenario = run_scenario(cfg.env)
     out = {}
-    for name, scene in scenes.items():
+    for name in names:
+        scene = make_scene(cfg.env.scene, name)
         r = evaluate(cfg, actor, qnet, scene, select_starts(grid_starts(scene, scenario), starts))
         out[name] = {k: r[k] for k in _BY_KEYS}
     return out
@@ -283,8 +287,8 @@ def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, bat
                 break
         env.close()
         env = td = out = None
-        # The chunk's tensors are garbage now, some of them in reference cycles (TorchRL's env
-        # and its transforms) that only the cycle collector frees: collect them, then give the
+        # The chunk's tensors are garbage now, some of them in reference cycles (the env, its vector
+        # env and specs) that only the cycle collector frees: collect them, then give the
         # heap's free pages back. Without both, memory grew by 0.3-0.7 GB with each chunk of the
         # robot mode (armnet_rl.allocator).
         gc.collect()

@@ -104,8 +104,7 @@ def reevaluate(argv: list[str]) -> dict:
             summary["by_view"] = evaluate_views(cfg, actor, qnet, scene, starts)
     if cfg.eval.panels:
         with torch.no_grad():
-            scenes = {name: A.make_scene(cfg.env.scene, name) for name in panels(cfg.eval.panels)}
-            summary["by_panel"] = evaluate_panels(cfg, actor, qnet, scenes, cfg.eval.starts)
+            summary["by_panel"] = evaluate_panels(cfg, actor, qnet, panels(cfg.eval.panels), cfg.eval.starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"
     # Another panel than the run's gets its own file, so that one evaluation does not overwrite another's.

@@ -243,7 +243,6 @@ def builtin_name(seed: int, style: str = "plain") -> str:
     return f"builtin-{seed}" if style == "plain" else f"builtin-{style}-{seed}"
 
 
-@functools.lru_cache(maxsize=4)
 def builtin_panel(
     seed: int = 0,
     width_px: int = 6798,
@@ -259,7 +258,10 @@ def builtin_panel(
 
     The same arguments always give the same image (bit for bit). The first call draws it
     (a few seconds at the default size) and stores it as ``.npy`` under
-    :func:`default_cache_dir`; later calls memory-map the cached file.
+    :func:`default_cache_dir`; later calls memory-map the cached file. The last few images are
+    kept in memory too (``builtin_panel.cache_clear()`` forgets them), but each call makes a new
+    scene: what a scene builds on first use (its padded image and the cameras' tables, about
+    0.6 GB at 100 px/cm) goes when the caller lets the scene go.
 
     Args:
         seed: random seed of the layout and texture.
@@ -275,10 +277,17 @@ def builtin_panel(
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 200:
             raise ConfigError(f"{name} must be an integer >= 200, got {v!r}")
     px_per_cm = _positive_number(px_per_cm, "px_per_cm")
+    image = _panel_image(seed, width_px, height_px, px_per_cm, cache, None if cache_dir is None else str(cache_dir), style)
+    target = target_of(width_px, height_px, px_per_cm, seed, style)
+    return PanelScene(image, px_per_cm, target, pad_px, pad_color, name=builtin_name(seed, style))
+
+
+@functools.lru_cache(maxsize=4)
+def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cache: bool, cache_dir: str | None,
+                 style: str) -> np.ndarray:
+    """The built-in panel's pixels ``[H, W, 3]`` uint8: the cached file memory-mapped, or drawn (and cached)."""
     family = "" if style == "plain" else f"{style}-"
     key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}"
-    name = builtin_name(seed, style)
-    image = None
     path = None
     if cache:
         digest = hashlib.sha1(key.encode()).hexdigest()[:10]
@@ -287,16 +296,17 @@ def builtin_panel(
         if path.is_file():
             try:
                 image = np.load(path, mmap_mode="r")
-                if image.shape != (height_px, width_px, 3) or image.dtype != np.uint8:
-                    image = None
+                if image.shape == (height_px, width_px, 3) and image.dtype == np.uint8:
+                    return np.ascontiguousarray(image)
             except (OSError, ValueError):
-                image = None
-    if image is None:
-        image, target = draw_panel(seed, width_px, height_px, px_per_cm, style)
-        if path is not None:
-            _save_atomic(path, image)
-    target = target_of(width_px, height_px, px_per_cm, seed, style)
-    return PanelScene(np.ascontiguousarray(image), px_per_cm, target, pad_px, pad_color, name=name)
+                pass
+    image, _ = draw_panel(seed, width_px, height_px, px_per_cm, style)
+    if path is not None:
+        _save_atomic(path, image)
+    return np.ascontiguousarray(image)
+
+
+builtin_panel.cache_clear = _panel_image.cache_clear
 
 
 def _save_atomic(path: Path, image: np.ndarray) -> None:

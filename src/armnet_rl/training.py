@@ -265,8 +265,7 @@ def finish(cfg, p: Parts, run_dir: Path, frames: int, train_time_s: float) -> di
     if cfg.eval.views_cm:
         summary["by_view"] = evaluate_views(cfg, p.actor, p.qnet, p.scene, starts)
     if cfg.eval.panels:
-        scenes = {name: A.make_scene(cfg.env.scene, name) for name in panels(cfg.eval.panels)}
-        summary["by_panel"] = evaluate_panels(cfg, p.actor, p.qnet, scenes, cfg.eval.starts)
+        summary["by_panel"] = evaluate_panels(cfg, p.actor, p.qnet, panels(cfg.eval.panels), cfg.eval.starts)
     if A.is_stateful(cfg):
         summary["learner_gap"] = learner_gap(cfg, p.actor, p.qnet, p.scene, select_starts(starts, cfg.eval.gap_starts))
     summary["eval_time_s"] = round(time.perf_counter() - t0, 2)

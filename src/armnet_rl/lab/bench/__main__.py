@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m armnet_rl.lab.bench {env,model,train,deploy,peer,checkpoint,replay}`` prints one JSON object.
+"""Benchmarks: ``python -m armnet_rl.lab.bench {env,model,train,deploy,peer,checkpoint,replay,eval}`` prints one JSON object.
 
 Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
 """
@@ -12,7 +12,7 @@ import sys
 from ...allocator import tune_malloc
 from ...cli import exit_on_user_error
 
-COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay")
+COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay", "eval")
 
 
 def main(argv: list[str] | None = None) -> int:
