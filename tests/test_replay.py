@@ -105,3 +105,42 @@ def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
     bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "capacity=0"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr
+
+
+@pytest.mark.parametrize("mode", [("model=sigma_delta", "seq=fixed"), ("model=ann", "seq=variable")], ids=["fixed", "single"])
+def test_n_step_transitions_against_the_trajectories(tmp_path, mode):
+    """Each stored n-step transition against its env's whole trajectory, step by step: the
+    discounted sum of the next n rewards (fewer at an episode's end), the steps, the done flags
+    of the window's last step, and the observation n steps on, across batch boundaries."""
+    n, gamma = 3, 0.9
+    cfg = make_cfg(*mode, *TINY, f"loss.n_steps={n}", f"loss.gamma={gamma}")
+    batches, rows = [], []
+    for p, data in _collect(cfg, tmp_path, 12):  # 2 steps per batch: every window spans batches
+        index = p.agent.store(data)
+        batches.append(data.clone())
+        rows.append(p.agent.buffer[index] if len(index) else None)
+    traj = torch.cat(batches, dim=1)  # [E, 24]: each env's steps in order
+    E, T = batches[0].batch_size
+    assert rows[0] is None and rows[1].shape[0] == E * (2 * T - n)  # each env's last n steps wait for their future
+    ended = terminated_windows = 0
+    for b, got in enumerate(rows):
+        if got is None:
+            continue
+        t0 = max(0, b * T - n)
+        got = got.reshape(E, -1)
+        for e in range(E):
+            for j in range(got.shape[1]):
+                t, row = t0 + j, got[e, j]
+                done = traj["next", "done"][e, :, 0]
+                k = next((i + 1 for i in range(n) if t + i >= traj.shape[1] or done[t + i]), n)
+                reward = sum(gamma ** i * float(traj["next", "reward"][e, t + i]) for i in range(k))
+                assert int(row["steps_to_next_obs"]) == k
+                assert float(row["next", "reward"]) == pytest.approx(reward, rel=1e-5, abs=1e-5)
+                end = t + k - 1
+                for key in ("done", "terminated", "truncated"):
+                    assert bool(row["next", key]) == bool(traj["next", key][e, end])
+                assert torch.equal(row["observation"], traj["observation"][e, t])
+                assert torch.equal(row["next", "observation"], traj["next", "observation"][e, end])
+                ended += bool(done[t : t + k].any())
+                terminated_windows += bool(row["next", "terminated"]) and k > 1
+    assert ended >= 10 and terminated_windows >= 1  # windows cut by episode ends, some by a termination

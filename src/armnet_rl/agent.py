@@ -54,7 +54,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
-from torchrl.envs import Compose
+from torchrl.envs import Compose, MultiStepTransform
 from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
@@ -63,7 +63,7 @@ from .config import EnvConfig, ExplorationConfig, LossConfig, ModelConfig, Optim
 from .envs import make_env
 from .errors import DivergedError, RunError
 from .qnet import MOVES_KEY, STATE_KEY, make_qnet
-from .replay import STATE_IDS, FrameStore, StackFrames
+from .replay import STATE_IDS, FrameStore, StackFrames, n_step_rows
 from .scene import PanelScene, builtin_panel
 from .task import RandomStarts, Scenario, scenario_from
 
@@ -333,7 +333,8 @@ def make_frame_store(cfg, run_dir: Path | None = None) -> FrameStore:
         key, n, stacked = "observation", 1, False
     scratch = _scratch(Path(run_dir or ".") / "frame_storage") if cfg.buffer.storage == "memmap" else None
     return FrameStore(key, n, stacked, buffer_capacity(cfg), cfg.collector.frames_per_batch,
-                      reserve=cfg.buffer.frame_reserve, scratch_dir=scratch)
+                      reserve=cfg.buffer.frame_reserve, scratch_dir=scratch,
+                      lag=cfg.loss.n_steps if cfg.loss.n_steps > 1 else 0)
 
 
 def make_state_store(cfg, run_dir: Path | None = None) -> FrameStore | None:
@@ -361,6 +362,13 @@ def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None,
         alpha=b.alpha, beta=b.beta_start, storage=storage, batch_size=b.batch_size, priority_key="td_error",
         transform=StackFrames(frames) if states is None else Compose(StackFrames(frames), StackFrames(states)),
     )
+
+
+def make_multistep(c: LossConfig) -> MultiStepTransform | None:
+    """n-step returns (``c.n_steps`` > 1, ``c``: ``cfg.loss``): TorchRL's ``MultiStepTransform``,
+    applied to each collector batch on its way into the buffer (:func:`armnet_rl.replay.n_step_rows`);
+    None for the paper's one-step DQN."""
+    return MultiStepTransform(c.n_steps, c.gamma) if c.n_steps > 1 else None
 
 
 def make_loss(c: LossConfig, value_network) -> tuple[DQNLoss, HardUpdate]:
@@ -402,6 +410,7 @@ class Agent:
     updates: int = 0
     states: FrameStore | None = None  # the stored-state learner's state ring (make_state_store)
     average: AveragedModel | None = None  # the weights' moving average for evaluation (make_weight_average)
+    multistep: MultiStepTransform | None = None  # n-step returns (make_multistep)
 
     @contextlib.contextmanager
     def evaluation_weights(self):
@@ -423,11 +432,17 @@ class Agent:
     def store(self, data: TensorDictBase) -> torch.Tensor:
         """Add a collector batch ``[E, T]``: its new frames to the frame ring (and states to the
         state ring), its transitions (with numbers in their place) to the buffer; returns the
-        buffer rows written ``[E * T]`` (environment-major, as ``data.reshape(-1)``)."""
+        buffer rows written ``[E * T]`` (environment-major, as ``data.reshape(-1)``). With n-step
+        returns the transitions are each env's n steps behind (:func:`~armnet_rl.replay.n_step_rows`):
+        the first batch writes ``E * (T - n)`` rows, every later one ``E * T``."""
         data = data.exclude(*self.exclude)
         if self.states is not None:
             data = self.states.add(data).reshape(data.batch_size)
         rows = self.frames.add(data)
+        if self.multistep is not None:
+            rows = n_step_rows(self.multistep, rows.reshape(data.batch_size), self.frames.n)
+            if rows is None:
+                return torch.empty(0, dtype=torch.long)
         index = self.buffer.extend(rows)
         for ring in self.rings():
             ring.check(index, rows)

@@ -164,6 +164,9 @@ def save_checkpoint(p, run_dir: Path, frames: int, clock: dict | None = None) ->
         payload["frames_state"] = p.agent.frames.state_dict()
         if p.agent.states is not None:
             payload["states_state"] = p.agent.states.state_dict()
+        if p.agent.multistep is not None:
+            # Each env's last n steps, which wait for the next batch (TorchRL keeps no public handle on them).
+            payload["multistep_pending"] = p.agent.multistep._buffer
     save_torch(payload, ckdir / "last.pt")
     # Older buffers and replaced row segments go only once last.pt points past them.
     for old in ckdir.glob("buffer-*"):
@@ -231,6 +234,8 @@ def restore(p, payload: dict, run_dir: Path) -> int:
         p.agent.frames.load_state_dict(payload["frames_state"])
         if p.agent.states is not None:
             p.agent.states.load_state_dict(payload["states_state"])
+        if p.agent.multistep is not None:
+            p.agent.multistep._buffer = payload["multistep_pending"]
     p.best = payload.get("best")
     if p.agent.average is not None:
         if payload.get("average") is None:

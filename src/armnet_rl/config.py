@@ -173,6 +173,11 @@ class BufferConfig:
 @dataclass
 class LossConfig:
     gamma: float = 0.95
+    # n-step returns (TorchRL's MultiStepTransform on the replay buffer's way in): the target of a
+    # transition sums the next n rewards, discounted, and bootstraps from the observation n steps
+    # on (fewer where the episode ends first, and then not at all if it terminated). 1: the paper's
+    # one-step DQN. Needs a network without carried state (seq.mode=fixed, or the ANN).
+    n_steps: int = 1
     double_dqn: bool = False
     loss_function: LossFunction = LossFunction.smooth_l1  # smooth_l1 | l2
     target_update_period: int = 50  # optimisation steps between target-network copies
@@ -336,7 +341,7 @@ def validate(cfg: DictConfig | Config) -> None:
     for name, choice in _choice_fields(Config):
         _check_choice(_get(c, name), name, choice)
     for name in ("env.num_envs", "env.obs_size", "seq.frames", "collector.frames_per_batch",
-                 "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "optim.frames_per_update",
+                 "buffer.capacity", "buffer.batch_size", "loss.target_update_period", "loss.n_steps", "optim.frames_per_update",
                  "train.frames", "eval.periodic_starts", "eval.batch", "eval.gap_starts", "exploration.annealing_frames",
                  "train.checkpoint_every_frames"):
         _positive(_get(c, name), name)
@@ -361,6 +366,10 @@ def validate(cfg: DictConfig | Config) -> None:
             and c.seq.max_len is None and c.seq.window is None):
         raise ConfigError("seq.max_len=null (state carried through the episode) needs seq.window, the frames the "
                           "learner re-runs per transition: got None (seq=robot sets 8), or seq.learner=stored")
+    if c.loss.n_steps > 1 and c.seq.mode == "variable" and c.model.kind == "sigma_delta":
+        raise ConfigError(f"loss.n_steps={c.loss.n_steps} needs a network without carried state (seq.mode=fixed, or "
+                          f"model.kind=ann): the variable-mode sigma-delta learner's window and stored states are "
+                          f"one step's; got seq.mode=variable with model.kind=sigma_delta")
     if c.model.motion_compensation:
         if c.model.kind != "sigma_delta":
             raise ConfigError(f"model.motion_compensation=true needs model.kind=sigma_delta, got {c.model.kind!r}")

@@ -20,9 +20,15 @@ ring is that number modulo the ring's capacity, since the ring is written in ord
 holds the transition buffer's capacity in frames (each transition brings one new frame, its
 next observation's), plus ``reserve`` x capacity for episode starts (a reset frame is no
 transition's next frame) and ``(N + 1)`` collector batches for the frames of transitions in
-flight. A run whose episodes average fewer than ``1 / reserve`` steps over a whole buffer would
+flight (one more per step that n-step transitions wait). A run whose episodes average fewer than ``1 / reserve`` steps over a whole buffer would
 overwrite frames that stored transitions still use: :meth:`FrameStore.check` stops it with a
 message instead (``buffer.frame_reserve``).
+
+With n-step returns (``loss.n_steps`` > 1) a transition's next observation is the one up to n steps
+on, no longer its observation shifted by one frame: :func:`n_step_rows` runs TorchRL's
+``MultiStepTransform`` on the numbered transitions, and a transition then keeps ``2N`` numbers,
+its observation's N frames and its next observation's N (``FRAME_IDS`` ``[2N]``; for N = 1 the two
+layouts are the same).
 
 The stored-state learner's states (``seq.learner=stored``) live in a second ring of the same
 kind, the *state ring* (key ``"sd_state"``, N = 1, numbers in ``"state_ids"``): a transition's
@@ -45,7 +51,7 @@ from torchrl.envs import Transform
 
 from .errors import RunError
 
-__all__ = ["FRAME_IDS", "FrameStore", "STATE_IDS", "StackFrames", "ZERO"]
+__all__ = ["FRAME_IDS", "FrameStore", "STATE_IDS", "StackFrames", "ZERO", "n_step_rows"]
 
 FRAME_IDS = "frame_ids"
 STATE_IDS = "state_ids"
@@ -70,18 +76,21 @@ class FrameStore:
         ids_key: the key of the transitions' numbers (``"frame_ids"``; the state ring's ``"state_ids"``).
         zero_starts: an episode's first item is zeros: not stored, numbered ``ZERO`` (one item
             per observation only, ``frames=1``), and no reserve is needed.
+        lag: steps a transition waits before it is stored (n with n-step returns,
+            :func:`n_step_rows`): its frames must stay that much longer.
     """
 
     def __init__(self, key, frames: int, stacked: bool, capacity: int, frames_per_batch: int,
                  reserve: float = 0.25, scratch_dir: Path | None = None, ids_key: str = FRAME_IDS,
-                 zero_starts: bool = False):
+                 zero_starts: bool = False, lag: int = 0):
         if not stacked and frames != 1:
             raise ValueError(f"a single-frame observation has 1 frame, got frames={frames}")
         if zero_starts and frames != 1:
             raise ValueError(f"zero_starts needs one item per observation, got frames={frames}")
         self.key, self.n, self.stacked, self.ids_key, self.zero_starts = key, frames, stacked, ids_key, zero_starts
         self.reserve = 0.0 if zero_starts else reserve
-        self.capacity = capacity + math.ceil(self.reserve * capacity) + (frames + 1) * frames_per_batch
+        # A batch brings at most frames_per_batch frames, so frames_per_batch per step of lag is ample.
+        self.capacity = capacity + math.ceil(self.reserve * capacity) + (frames + 1 + lag) * frames_per_batch
         storage = (LazyTensorStorage(self.capacity) if scratch_dir is None
                    else LazyMemmapStorage(self.capacity, scratch_dir=scratch_dir))
         self.ring = TensorDictReplayBuffer(storage=storage)
@@ -152,14 +161,15 @@ class FrameStore:
     # ------------------------------------------------------------------ reading
     def stacks(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The observations and next observations of transitions with frame numbers ``ids``
-        ``[B, N + 1]``: two ``[B, N, C, H, W]`` (``[B, C, H, W]`` unstacked) uint8 tensors."""
+        ``[B, N + 1]`` (or ``[B, 2N]``, n-step: :func:`n_step_rows`): two ``[B, N, C, H, W]``
+        (``[B, C, H, W]`` unstacked) uint8 tensors."""
         flat = ids.reshape(-1)
         frames = self.ring.storage[flat.clamp(min=0) % self.capacity].get("frame")
         if self.zero_starts:
             zero = flat == ZERO
             frames = frames.apply(lambda x: _zero_rows(x, zero)) if isinstance(frames, TensorDictBase) else _zero_rows(frames, zero)
         frames = frames.reshape(*ids.shape, *frames.shape[1:])
-        obs, nxt = frames[:, :-1], frames[:, 1:]
+        obs, nxt = (frames[:, :self.n], frames[:, self.n:]) if ids.shape[1] == 2 * self.n else (frames[:, :-1], frames[:, 1:])
         return (obs, nxt) if self.stacked else (obs[:, 0], nxt[:, 0])
 
     def frame_bytes(self) -> int:
@@ -177,6 +187,42 @@ class FrameStore:
     def load_state_dict(self, state: dict) -> None:
         self.written, self.carried = state["written"], state["carried"]
         self.oldest = state["oldest"].clone()
+
+
+_NEXT_IDS = "n_step_next_ids"
+_AT_END = {key: f"{key}_at_end" for key in ("done", "terminated", "truncated")}
+
+
+def n_step_rows(multistep, rows: TensorDictBase, frames: int) -> TensorDictBase | None:
+    """The n-step transitions of a collector batch of numbered transitions ``rows`` ``[E, T]``
+    (:meth:`FrameStore.add`, reshaped), flat, ready for the buffer; None while every one still waits
+    for its n-th step (the run's first batch, when T <= n).
+
+    ``multistep`` is TorchRL's ``MultiStepTransform``: it keeps each env's last n steps until the
+    next batch brings their future, sums the discounted rewards into ``("next", "reward")``, moves
+    every other ``"next"`` entry n - 1 steps on (fewer at an episode's end) and writes
+    ``"steps_to_next_obs"``, from which the DQN loss's TD(0) target takes ``gamma ** steps``. It
+    leaves the done flags at step t; the target needs those of the window's last step (a
+    transition whose window reaches a termination must not bootstrap), so they travel as ordinary
+    ``"next"`` entries and are put back. The next observation's frames travel the same way:
+    ``FRAME_IDS`` becomes ``[2N]`` (``frames`` = N).
+    """
+    ids = rows.get(FRAME_IDS)
+    rows = rows.clone(False)
+    rows.set(("next", _NEXT_IDS), ids[..., 1:])
+    for key, end in _AT_END.items():
+        rows.set(("next", end), rows.get(("next", key)))
+    out = multistep.inv(rows)
+    if out is None:
+        return None
+    for key, end in _AT_END.items():
+        out.set(("next", key), out.get(("next", end)))
+    out.set(FRAME_IDS, torch.cat([out.get(FRAME_IDS)[..., :frames], out.get(("next", _NEXT_IDS))], dim=-1))
+    # What the loss does not read: TorchRL's bookkeeping of the transform (the loss takes the
+    # discount from steps_to_next_obs).
+    drop = [("next", _NEXT_IDS), *[("next", end) for end in _AT_END.values()], ("next", "original_reward"),
+            "gamma", "nonterminal"]
+    return out.exclude(*drop).reshape(-1)
 
 
 def _zero_rows(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:

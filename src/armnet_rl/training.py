@@ -76,7 +76,7 @@ def build(cfg, run_dir: Path) -> Parts:
     frames, states = A.make_frame_store(cfg, run_dir), A.make_state_store(cfg, run_dir)
     buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
     agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states,
-                    average=A.make_weight_average(cfg.eval.ema_decay, qnet))
+                    average=A.make_weight_average(cfg.eval.ema_decay, qnet), multistep=A.make_multistep(cfg.loss))
     return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
 
 
