@@ -1,4 +1,4 @@
-"""Run a suite of experiments and write its results: ``python -m armnet_rl.lab.experiments {paper,sparsity,panels}``.
+"""Run a suite of experiments and write its results: ``python -m armnet_rl.lab.experiments {paper,sparsity,panels,nstep}``.
 
 Each row of :data:`SUITES` is an experiment config (``conf/experiment/<name>.yaml``, which
 ``python train.py +experiment=<name>`` runs on its own) and a list of seeds. The command runs
@@ -140,6 +140,20 @@ SUITES: dict[str, list[Row]] = {
         Row("fixed_mc_l1", "paper_far",
             "far, fixed 5 frames, motion-compensated, synops loss 0.25, learnt thresholds",
             overrides=("model.motion_compensation=true",) + _L1),
+    ],
+    # Issue #13: n-step returns (loss.n_steps=3) against the paper's one-step DQN, on the rows of
+    # the paper suite that miss 99.9% (the fine action set, the photo, the views), at one commit.
+    "nstep": [
+        Row("fine_sd_n1", "fine_far", "far, fine action set, fixed, sigma-delta, one-step"),
+        Row("fine_sd_n3", "fine_far", "far, fine action set, fixed, sigma-delta, 3-step", SEEDS,
+            overrides=("loss.n_steps=3",)),
+        Row("fine_ann_n1", "fine_far", "far, fine action set, fixed, ANN, one-step", SEEDS, overrides=("model=ann",)),
+        Row("fine_ann_n3", "fine_far", "far, fine action set, fixed, ANN, 3-step", SEEDS,
+            overrides=("model=ann", "loss.n_steps=3")),
+        Row("photo_ann_n1", "photo_far", "photo scene, far, fixed, ANN, one-step", overrides=("model=ann",)),
+        Row("photo_ann_n3", "photo_far", "photo scene, far, fixed, ANN, 3-step", overrides=("model=ann", "loss.n_steps=3")),
+        Row("varying_ann_n1", "varying", "views 20-40 cm, fixed, ANN, one-step", overrides=("model=ann",)),
+        Row("varying_ann_n3", "varying", "views 20-40 cm, fixed, ANN, 3-step", overrides=("model=ann", "loss.n_steps=3")),
     ],
     # Issue #13: panels the policy has not seen. Every row is also evaluated on the grids of
     # panels no row trains on: seeds 8-10 of the plain family and of the hard one (look-alike
