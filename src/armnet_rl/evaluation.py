@@ -244,7 +244,7 @@ def evaluate_panels(cfg, actor, qnet, names: list[str], starts: int | None) -> d
     """The grid evaluation on each built-in panel of ``names`` (``eval.panels``, ``STYLE-SEED``:
     panels the run did not train on), each on its own grid, subsampled to ``starts`` as the run's:
     ``{"<name>": {success_rate, ...}}``. One panel's scene is built at a time, and let go before
-    the next (at 100 px/cm a scene and its camera tables take about 0.7 GB)."""
+    the next (at 100 px/cm a scene and its camera tables take about 0.6 GB)."""
     scenario = run_scenario(cfg.env)
     out = {}
     for name in names:
