@@ -107,15 +107,20 @@ def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
     assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr
 
 
-@pytest.mark.parametrize("mode", [("model=sigma_delta", "seq=fixed"), ("model=ann", "seq=variable")], ids=["fixed", "single"])
+@pytest.mark.parametrize("mode", [("model=sigma_delta", "seq=fixed"), ("model=ann", "seq=variable"),
+                                  ("model=sigma_delta", "seq=variable"),
+                                  ("model=sigma_delta", "seq=robot", "seq.learner=stored", "model.motion_compensation=true")],
+                         ids=["fixed", "single", "window", "stored"])
 def test_n_step_transitions_against_the_trajectories(tmp_path, mode):
     """Each stored n-step transition against its env's whole trajectory, step by step: the
     discounted sum of the next n rewards (fewer at an episode's end), the steps, the done flags
-    of the window's last step, and the observation n steps on, across batch boundaries."""
+    of the window's last step, and the observation n steps on, across batch boundaries; with a
+    carried state, the learner's window or the policy's state and move there too."""
     n, gamma = 3, 0.9
     cfg = make_cfg(*mode, *TINY, f"loss.n_steps={n}", f"loss.gamma={gamma}")
     batches, rows = [], []
     for p, data in _collect(cfg, tmp_path, 12):  # 2 steps per batch: every window spans batches
+        keys = [ring.key for ring in p.agent.rings()]
         index = p.agent.store(data)
         batches.append(data.clone())
         rows.append(p.agent.buffer[index] if len(index) else None)
@@ -139,8 +144,11 @@ def test_n_step_transitions_against_the_trajectories(tmp_path, mode):
                 end = t + k - 1
                 for key in ("done", "terminated", "truncated"):
                     assert bool(row["next", key]) == bool(traj["next", key][e, end])
-                assert torch.equal(row["observation"], traj["observation"][e, t])
-                assert torch.equal(row["next", "observation"], traj["next", "observation"][e, end])
+                for key in keys:  # the observation, the learner's window or the stored state
+                    assert (row[key] == traj[key][e, t]).all()
+                    assert (row["next", key] == traj["next", key][e, end]).all()
+                if "move" in row.keys():
+                    assert torch.equal(row["next", "move"], traj["next", "move"][e, end])
                 ended += bool(done[t : t + k].any())
                 terminated_windows += bool(row["next", "terminated"]) and k > 1
     assert ended >= 10 and terminated_windows >= 1  # windows cut by episode ends, some by a termination

@@ -75,10 +75,11 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
 # The second also carries the weights' moving average (eval.ema_decay) across the resume.
-# The fourth: n-step returns, whose transitions waiting for their n-th step go into the checkpoint.
+# The fourth: n-step returns, whose transitions waiting for their n-th step go into the checkpoint
+# (with the stored-state learner: their states wait in the state ring).
 @pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap", "eval.ema_decay=0.9"),
                                   ("seq=robot", "seq.learner=stored", "model.motion_compensation=true"),
-                                  ("seq=fixed", "loss.n_steps=3")],
+                                  ("seq=robot", "seq.learner=stored", "model.motion_compensation=true", "loss.n_steps=3")],
                          ids=["variable", "fixed-memmap", "stored", "n-step"])
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mode):
     overrides = ["model=sigma_delta", *mode, "train.frames=480", *SMALL, *photo]
@@ -210,7 +211,6 @@ def _cli(*args, timeout=300):
         (["env.scene.image=a.jpg", "env.scene.annotation=a.yaml", "env.scene.style=hard"],
          "env.scene.seed, .style and .panels are the built-in panel's"),
         (["loss.n_steps=0"], "loss.n_steps=0 is not valid: expected a number > 0"),
-        (["seq=robot", "loss.n_steps=3"], "loss.n_steps=3 needs a network without carried state (seq.mode=fixed, or model.kind=ann)"),
     ],
 )
 def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):

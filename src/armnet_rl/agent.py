@@ -344,7 +344,8 @@ def make_state_store(cfg, run_dir: Path | None = None) -> FrameStore | None:
         return None
     scratch = _scratch(Path(run_dir or ".") / "state_storage") if cfg.buffer.storage == "memmap" else None
     return FrameStore(STATE_KEY, 1, False, buffer_capacity(cfg), cfg.collector.frames_per_batch,
-                      scratch_dir=scratch, ids_key=STATE_IDS, zero_starts=True)
+                      scratch_dir=scratch, ids_key=STATE_IDS, zero_starts=True,
+                      lag=cfg.loss.n_steps if cfg.loss.n_steps > 1 else 0)
 
 
 def make_replay_buffer(cfg, frames: FrameStore, run_dir: Path | None = None,
@@ -440,7 +441,7 @@ class Agent:
             data = self.states.add(data).reshape(data.batch_size)
         rows = self.frames.add(data)
         if self.multistep is not None:
-            rows = n_step_rows(self.multistep, rows.reshape(data.batch_size), self.frames.n)
+            rows = n_step_rows(self.multistep, rows.reshape(data.batch_size))
             if rows is None:
                 return torch.empty(0, dtype=torch.long)
         index = self.buffer.extend(rows)

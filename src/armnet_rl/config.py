@@ -176,7 +176,8 @@ class LossConfig:
     # n-step returns (TorchRL's MultiStepTransform on the replay buffer's way in): the target of a
     # transition sums the next n rewards, discounted, and bootstraps from the observation n steps
     # on (fewer where the episode ends first, and then not at all if it terminated). 1: the paper's
-    # one-step DQN. Needs a network without carried state (seq.mode=fixed, or the ANN).
+    # one-step DQN. With a carried state the learner's next state is the policy's n steps on
+    # (the stored state, or the window that ends there).
     n_steps: int = 1
     double_dqn: bool = False
     loss_function: LossFunction = LossFunction.smooth_l1  # smooth_l1 | l2
@@ -366,10 +367,6 @@ def validate(cfg: DictConfig | Config) -> None:
             and c.seq.max_len is None and c.seq.window is None):
         raise ConfigError("seq.max_len=null (state carried through the episode) needs seq.window, the frames the "
                           "learner re-runs per transition: got None (seq=robot sets 8), or seq.learner=stored")
-    if c.loss.n_steps > 1 and c.seq.mode == "variable" and c.model.kind == "sigma_delta":
-        raise ConfigError(f"loss.n_steps={c.loss.n_steps} needs a network without carried state (seq.mode=fixed, or "
-                          f"model.kind=ann): the variable-mode sigma-delta learner's window and stored states are "
-                          f"one step's; got seq.mode=variable with model.kind=sigma_delta")
     if c.model.motion_compensation:
         if c.model.kind != "sigma_delta":
             raise ConfigError(f"model.motion_compensation=true needs model.kind=sigma_delta, got {c.model.kind!r}")

@@ -28,7 +28,7 @@ With n-step returns (``loss.n_steps`` > 1) a transition's next observation is th
 on, no longer its observation shifted by one frame: :func:`n_step_rows` runs TorchRL's
 ``MultiStepTransform`` on the numbered transitions, and a transition then keeps ``2N`` numbers,
 its observation's N frames and its next observation's N (``FRAME_IDS`` ``[2N]``; for N = 1 the two
-layouts are the same).
+layouts are the same), and the stored-state learner's next state is the one n steps on.
 
 The stored-state learner's states (``seq.learner=stored``) live in a second ring of the same
 kind, the *state ring* (key ``"sd_state"``, N = 1, numbers in ``"state_ids"``): a transition's
@@ -189,11 +189,10 @@ class FrameStore:
         self.oldest = state["oldest"].clone()
 
 
-_NEXT_IDS = "n_step_next_ids"
 _AT_END = {key: f"{key}_at_end" for key in ("done", "terminated", "truncated")}
 
 
-def n_step_rows(multistep, rows: TensorDictBase, frames: int) -> TensorDictBase | None:
+def n_step_rows(multistep, rows: TensorDictBase, ids_keys=(FRAME_IDS, STATE_IDS)) -> TensorDictBase | None:
     """The n-step transitions of a collector batch of numbered transitions ``rows`` ``[E, T]``
     (:meth:`FrameStore.add`, reshaped), flat, ready for the buffer; None while every one still waits
     for its n-th step (the run's first batch, when T <= n).
@@ -204,12 +203,15 @@ def n_step_rows(multistep, rows: TensorDictBase, frames: int) -> TensorDictBase 
     ``"steps_to_next_obs"``, from which the DQN loss's TD(0) target takes ``gamma ** steps``. It
     leaves the done flags at step t; the target needs those of the window's last step (a
     transition whose window reaches a termination must not bootstrap), so they travel as ordinary
-    ``"next"`` entries and are put back. The next observation's frames travel the same way:
-    ``FRAME_IDS`` becomes ``[2N]`` (``frames`` = N).
+    ``"next"`` entries and are put back. The next observation's numbers travel the same way, in
+    each ring's key of ``ids_keys`` that the rows hold: ``[N + 1]`` numbers become ``[2N]``, the
+    observation's N and the next observation's N (the frames; the stored-state learner's state
+    and next state, N = 1, keep their layout of two).
     """
-    ids = rows.get(FRAME_IDS)
+    keys = [key for key in ids_keys if key in rows.keys()]
     rows = rows.clone(False)
-    rows.set(("next", _NEXT_IDS), ids[..., 1:])
+    for key in keys:
+        rows.set(("next", f"n_step_{key}"), rows.get(key)[..., 1:])
     for key, end in _AT_END.items():
         rows.set(("next", end), rows.get(("next", key)))
     out = multistep.inv(rows)
@@ -217,11 +219,13 @@ def n_step_rows(multistep, rows: TensorDictBase, frames: int) -> TensorDictBase 
         return None
     for key, end in _AT_END.items():
         out.set(("next", key), out.get(("next", end)))
-    out.set(FRAME_IDS, torch.cat([out.get(FRAME_IDS)[..., :frames], out.get(("next", _NEXT_IDS))], dim=-1))
+    for key in keys:
+        ids = out.get(key)
+        out.set(key, torch.cat([ids[..., : ids.shape[-1] - 1], out.get(("next", f"n_step_{key}"))], dim=-1))
     # What the loss does not read: TorchRL's bookkeeping of the transform (the loss takes the
     # discount from steps_to_next_obs).
-    drop = [("next", _NEXT_IDS), *[("next", end) for end in _AT_END.values()], ("next", "original_reward"),
-            "gamma", "nonterminal"]
+    drop = [*[("next", f"n_step_{key}") for key in keys], *[("next", end) for end in _AT_END.values()],
+            ("next", "original_reward"), "gamma", "nonterminal"]
     return out.exclude(*drop).reshape(-1)
 
 
