@@ -119,6 +119,11 @@ SUITES: dict[str, list[Row]] = {
             "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds, "
             "1024 validation starts, weights averaged (EMA 0.999)",
             overrides=_STORED_MC + _L1 + ("eval.periodic_starts=1024", "eval.ema_decay=0.999"), seeds=(0, 1, 2)),
+        # The same recipe with 3-step returns: the close view's misses are loops a move or two
+        # from the radius, the last moves whose pay-off a one-step target passes back slowly.
+        Row("close_robot_mc_stored_l1_n3", "robot_close",
+            "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds, 3-step",
+            overrides=_STORED_MC + _L1 + ("loss.n_steps=3",), seeds=(0, 1, 2)),
         # The deployable netx variant (ReLU, QAT on the file's 8-bit grid) made sparse by the loss;
         # netx neurons cannot shift their state, so no motion compensation.
         Row("robot_netx", "robot_far", "far, robot mode (stored state), netx variant (ReLU, 8-bit QAT)",
