@@ -61,6 +61,24 @@ def test_controller_step_limit_and_any_input_size(trained_run):
         ArmController(trained_run, max_steps=0)
 
 
+def test_a_stop_decision_ends_the_approach_without_a_move(small_scene):
+    """With env.stop_action the controller's last action is the stop: the approach is done there
+    (centred), nothing moves, and the robot protocol ends it where the arm stands."""
+    from armnet_rl.models import ArmNet
+
+    cfg = make_cfg("model=ann", "seq=variable", "env.stop_action=true")
+    net = ArmNet("ann", n_actions=5)
+    weights = net.state_dict()
+    bias = next(k for k in weights if k.endswith("bias") and weights[k].shape == (5,))
+    weights[bias] = torch.tensor([0.0, 0.0, 0.0, 0.0, 100.0])  # the stop wins on any frame
+    ctl = ArmController.from_weights(cfg, weights, max_steps=10)
+    d = ctl.step(_frames(1)[0])
+    assert (d.action, d.centred, d.done, d.step_cm) == (4, True, True, 0.0) and d.q_values.shape == (5,)
+    start = np.array(small_scene.target_px) + [40.0, 0.0]
+    res = run_protocol(ctl, small_scene, start[None], faults=False)
+    assert len(res["paths"][0]) == 1 and res["final_distance_cm"][0] == pytest.approx(40.0 / small_scene.px_per_cm)
+
+
 def test_bgr_frames_are_converted(trained_run):
     rgb = _frames(1)[0]
     a = ArmController(trained_run).preprocess(rgb)

@@ -229,6 +229,32 @@ def test_fine_action_set_moves_a_quarter_step_paid_per_cm(small_scene):
         scenario_from("far", fine_step_cm=4.0)  # not finer than the step
 
 
+def test_stop_action_ends_the_episode_and_succeeds_only_within_the_radius(small_scene):
+    """env.stop_action=true: a fifth action, "stop"; entering the radius no longer ends the
+    episode, a stop does (the final reward, and the bonus within the radius), and the camera does
+    not move on it."""
+    STOP = 4
+    env = _env_at(small_scene, (4.0, 0.0), stop_action=True)  # one step right of the target
+    assert env.action_space.n == 5 and env.unwrapped.task.scenario.action_names[STOP] == "stop"
+    _, r, term, trunc, info = env.step(LEFT)  # onto the target: inside the radius, not yet a success
+    assert (r, term, trunc, info["success"]) == (1.0, False, False, False) and info["distance_cm"] < 1e-9
+    p = env.unwrapped.task.positions.copy()
+    _, r, term, trunc, info = env.step(STOP)
+    assert term and not trunc and info["success"] and r == pytest.approx(5.0 + 10.0)  # final reward at d = 0, bonus
+    assert (env.unwrapped.task.positions == p).all() and info["move"] == -1  # no move: nothing to compensate
+    env = _env_at(small_scene, (4.5, 0.0), success_radius_cm=3.0, stop_action=True)
+    _, r, term, _, info = env.step(STOP)  # outside the radius (4.5 cm): ends without success
+    assert term and not info["success"] and r == pytest.approx(5.0 * (1 - 4.5 / 3.0))
+    env = _env_at(small_scene, (4.0, 0.0), stop_action=True, max_steps=2)
+    outs = [env.step(a) for a in (LEFT, RIGHT)]  # inside, then out again: the step limit truncates
+    assert [o[2] for o in outs] == [False, False] and outs[1][3] and not outs[1][4]["success"]
+    with pytest.raises(ValueError, match=r"integers in \[0, 5\)"):
+        env.unwrapped.task.step(np.array([5]))
+    with pytest.raises(ValueError, match="stop_action must be true or false"):
+        scenario_from("far", stop_action="yes")
+    assert scenario_from("far", stop_action=True, fine_step_cm=1.0).n_actions == 9
+
+
 def test_a_seeded_reset_on_the_grid_is_reproducible(small_scene):
     from gymnasium.utils.env_checker import check_env
 

@@ -58,6 +58,26 @@ def test_fewest_steps_is_the_shortest_path_on_the_lattice(fine):
     assert got[-1] == 2  # a start on the target still has to move: out and back
 
 
+@pytest.mark.parametrize("fine", [1, 4])
+def test_fewest_steps_with_a_stop_go_to_the_nearest_lattice_point(fine):
+    """With a stop action the best episode ends at the lattice point nearest the target: the
+    moves there (a search over the lattice) and the stop."""
+    rng = np.random.default_rng(10 + fine)
+    target = np.array([300.0, 200.0])
+    step = 32.0
+    unit = step / fine
+    starts = np.vstack([target + rng.uniform(-150, 150, (40, 2)).round(), target + [3, -2], target])
+    got = fewest_steps(starts, target, step, 0.75 * unit, fine, stop=True)  # the game's radius: just above unit / sqrt(2)
+    for s, g in zip(starts, got):
+        k = np.round((target - s) / unit)  # the nearest lattice point, in lattice units
+        nearest = s + k * unit
+        # Reaching it with the radius set just above its distance: the same moves, without the stop.
+        d = np.hypot(*(nearest - target))
+        want = _bfs(s, target, step, d + 1e-6, fine) if k.any() else 0
+        assert g == want + 1, (s, g, want)
+    assert got[-1] == 1  # a start on the target: stop at once
+
+
 def test_fewest_steps_per_start_step_and_unreachable():
     target = np.array([0.0, 0.0])
     starts = np.array([[40.0, 0.0], [40.0, 0.0]])

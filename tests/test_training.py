@@ -211,6 +211,7 @@ def _cli(*args, timeout=300):
         (["env.scene.image=a.jpg", "env.scene.annotation=a.yaml", "env.scene.style=hard"],
          "env.scene.seed, .style and .panels are the built-in panel's"),
         (["loss.n_steps=0"], "loss.n_steps=0 is not valid: expected a number > 0"),
+        (["env.stop_action=maybe"], "env.stop_action"),
     ],
 )
 def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):

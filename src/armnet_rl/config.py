@@ -104,6 +104,10 @@ class EnvConfig:
     # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
     # quarter step (0.75 cm far) unless success_radius_cm is given
     actions: ActionSet = ActionSet.paper
+    # A stop action (beyond the paper; armnet_rl.task.Scenario.stop_action): the episode ends when
+    # the policy stops, and succeeds if it stopped within the success radius. false: the paper's
+    # game, which ends on entering the radius.
+    stop_action: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 

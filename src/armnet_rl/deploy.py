@@ -63,9 +63,10 @@ class Arm(Protocol):
 class Decision:
     """What the controller decided for one frame."""
 
-    action: int  # 0-3 up, down, left, right; 4-7 the same by the fine step (env.actions=fine)
-    q_values: np.ndarray  # [n_actions]: 4, or 8 with the fine action set
-    centred: bool  # the policy wants to undo its last move: it is as close as its steps allow
+    action: int  # 0-3 up, down, left, right; 4-7 the same by the fine step (env.actions=fine); the last: stop (env.stop_action)
+    q_values: np.ndarray  # [n_actions]: 4, or 8 with the fine action set (one more with the stop)
+    # The policy stops (env.stop_action), or wants to undo its last move: it is as close as its steps allow.
+    centred: bool
     step: int  # decisions since reset(), this one included
     done: bool  # centred, or the step limit reached
     direction: int = 0  # 0 up, 1 down, 2 left, 3 right: what Arm.move takes
@@ -165,17 +166,20 @@ class ArmController:
         if self.max_len is not None and self.frames_in_state >= self.max_len:
             self._start_state()  # as SigmaDeltaQNet does after max_len frames
         # It knows what it commanded: the move that led to this frame (none on a fresh state).
-        move = NO_MOVE if self.frames_in_state == 0 or self.last_action is None else self.last_action % 4
+        last = self.last_action
+        stopped = last is not None and last == self.scenario.stop_index
+        move = NO_MOVE if self.frames_in_state == 0 or last is None or stopped else last % 4
         q = self.events.step(obs, move) if self.events is not None else self._dense_step(obs, move)
         self.frames_in_state += 1
         self.steps += 1
         action = int(q.argmax())
         opposite = {0: 1, 1: 0, 2: 3, 3: 2}  # by direction; fine moves (4-7) undo fine moves
-        last = self.last_action
-        centred = last is not None and last // 4 == action // 4 and opposite[last % 4] == action % 4
+        stop = action == self.scenario.stop_index
+        centred = stop or (last is not None and not stopped and last // 4 == action // 4
+                           and opposite[last % 4] == action % 4)
         self.last_action = action
         return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps,
-                        direction=action % 4, step_cm=self.scenario.action_step_cm(action))
+                        direction=0 if stop else action % 4, step_cm=self.scenario.action_step_cm(action))
 
     @torch.no_grad()
     def _dense_step(self, obs: np.ndarray, move: int) -> np.ndarray:

@@ -46,7 +46,7 @@ def lattice_limit_cm(starts_px: np.ndarray, target_px, step_px, px_per_cm: float
     return np.hypot(off[:, 0], off[:, 1]) / px_per_cm
 
 
-def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int = 1) -> np.ndarray:
+def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int = 1, stop: bool = False) -> np.ndarray:
     """The fewest moves that end an episode from each start ``[N, 2]`` px in success: ``[N]`` int.
 
     An episode succeeds on the first move that lands within ``radius_px`` of the target, and the
@@ -56,6 +56,8 @@ def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int
     past and back, whichever is fewer. ``step_px`` and ``radius_px``: one number or one per start.
     At least one move: a start already inside the radius must still move (and may come back).
     -1 where no lattice point lies within the radius (no policy can succeed from there).
+    With a stop action (``stop``) the best episode goes to the lattice point nearest the target and
+    stops there: its fewest moves plus one, the stop (a start already there: 1).
     """
     starts = np.asarray(starts_px, dtype=np.float64).reshape(-1, 2)
     n = len(starts)
@@ -73,8 +75,13 @@ def fewest_steps(starts_px: np.ndarray, target_px, step_px, radius_px, fine: int
         return np.minimum(q + a - q * fine, q + 1 + (q + 1) * fine - a)
 
     total = moves(ux) + moves(uy)  # [N, S, S]
-    total = np.where(total == 0, 2, total)  # back at the start: one move out and one back
     dist = np.hypot(ux - rel[:, 0, None, None], uy - rel[:, 1, None, None]) * unit[:, None, None]
+    if stop:
+        nearest = dist.reshape(n, -1).min(1)
+        ok = (dist <= nearest[:, None, None] * (1 + 1e-9)) & (nearest < radius)[:, None, None]
+        best = np.where(ok, total + 1, np.inf).reshape(n, -1).min(1)
+        return np.where(np.isfinite(best), best, -1).astype(np.int64)
+    total = np.where(total == 0, 2, total)  # back at the start: one move out and one back
     ok = dist < radius[:, None, None]
     best = np.where(ok, total, np.inf).reshape(n, -1).min(1)
     return np.where(np.isfinite(best), best, -1).astype(np.int64)
@@ -157,7 +164,7 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
     coarse_px = scene.cm_to_px(scenario.step_cm) * views / scenario.view_cm
     fine = int(round(scenario.step_cm / scenario.fine_step_cm)) if scenario.fine_step_cm else 1
     radius_px = scene.cm_to_px(scenario.success_radius_cm) * views / scenario.view_cm
-    fewest = fewest_steps(starts, scene.target_px, coarse_px, radius_px, fine)
+    fewest = fewest_steps(starts, scene.target_px, coarse_px, radius_px, fine, stop=scenario.stop_action)
     excess = (steps - fewest)[success]
     result = {
         "success_rate": float(success.mean()),

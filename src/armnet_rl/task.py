@@ -3,6 +3,8 @@
 The arm's camera looks at a :class:`~armnet_rl.scene.PanelScene`; each action moves the view
 centre ``p`` (px of the scene) by one step up, down, left or right; the episode ends when ``p``
 is within the success radius of the target, when ``p`` leaves the panel, or at the step limit.
+With a stop action (``Scenario.stop_action``, beyond the paper) entering the radius does not end
+the episode: the policy ends it by stopping, and succeeds if it stops within the radius.
 :class:`PanelTask` steps N such arms in one numpy call. It knows nothing of Gymnasium, TorchRL
 or networks: :mod:`armnet_rl.envs` wraps it as environments.
 """
@@ -22,7 +24,8 @@ __all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTas
            "scenario_from"]
 
 #: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
-#: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step.
+#: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step; with a
+#: stop action (``Scenario.stop_action``) the last action is "stop" (``Scenario.stop_index``).
 ACTIONS = ("up", "down", "left", "right")
 FINE_ACTIONS = ACTIONS + ("fine up", "fine down", "fine left", "fine right")
 _MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])
@@ -66,6 +69,12 @@ class Scenario:
             (cm), and its step, success radius and step limit scale with it (step and radius
             in proportion to the view, the step limit inversely), so that an episode at view
             ``v`` plays like this scenario at ``v``. None: every episode uses ``view_cm``.
+        stop_action: one more action, "stop", the last: the episode then ends only when the
+            policy stops (or leaves the panel, or at the step limit), and succeeds if it stopped
+            within the success radius; entering the radius no longer ends it. The final reward
+            grows as the stop nears the target, so the policy can learn to stop at the nearest
+            lattice point rather than the first inside the radius (the paper's game ends there,
+            0.2 cm above the lattice limit on average in the far view). False: the paper's game.
         success_reward: a bonus added when the episode succeeds (default 10). Without it,
             entering the radius near its edge pays almost nothing more than a two-move detour
             (a gap of about 0.2 in Q), and greedy policies circled just outside the radius:
@@ -85,13 +94,26 @@ class Scenario:
     success_reward: float = 10.0
     views_cm: tuple[float, ...] | None = None
     fine_step_cm: float | None = None
+    stop_action: bool = False
 
     @property
     def n_actions(self) -> int:
-        return 4 if self.fine_step_cm is None else 8
+        return (4 if self.fine_step_cm is None else 8) + int(self.stop_action)
+
+    @property
+    def stop_index(self) -> int | None:
+        """The stop action's index (the last), or None in the paper's game."""
+        return self.n_actions - 1 if self.stop_action else None
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        moves = ACTIONS if self.fine_step_cm is None else FINE_ACTIONS
+        return moves + (("stop",) if self.stop_action else ())
 
     def action_step_cm(self, action: int) -> float:
-        """How far ``action`` moves the view (cm), in the direction ``ACTIONS[action % 4]``."""
+        """How far ``action`` moves the view (cm), in the direction ``ACTIONS[action % 4]`` (0 for a stop)."""
+        if action == self.stop_index:
+            return 0.0
         return self.step_cm if action < 4 else self.fine_step_cm
 
     def at_view(self, view_cm: float) -> "Scenario":
@@ -132,6 +154,8 @@ class Scenario:
             if not views or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in views):
                 raise ConfigError(f"scenario {self.name!r}: views_cm must be a non-empty list of numbers > 0, got {self.views_cm!r}")
             object.__setattr__(self, "views_cm", tuple(float(v) for v in views))
+        if not isinstance(self.stop_action, bool):
+            raise ConfigError(f"scenario {self.name!r}: stop_action must be true or false, got {self.stop_action!r}")
         if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
             raise ConfigError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
 
@@ -214,7 +238,8 @@ class PanelTask:
     otherwise (a fine move: +-fine_step / step); at the end of an episode (any end) a final reward
     ``final_reward_scale * clip(1 - d_final / success_radius, -1, 1)`` is added (``d_final``
     the final distance): positive inside the success radius, negative and growing with the
-    distance outside it, down to ``-final_reward_scale``.
+    distance outside it, down to ``-final_reward_scale``. A stop (``Scenario.stop_action``) moves
+    nothing and earns no move reward, only the final reward (and the success bonus within the radius).
     """
 
     def __init__(self, scene: PanelScene | list[PanelScene], scenario: Scenario, num_envs: int,
@@ -295,6 +320,7 @@ class PanelTask:
         # Camera faults (training augmentation): per-approach gains, and each env's last move.
         self.gains = np.ones((num_envs, self.camera.channels + 1))
         self.moves = np.full(num_envs, -1)
+        self.stopped = np.zeros(num_envs, dtype=bool)  # the last action was the stop (stop_action)
 
     # ---------------------------------------------------------------- queries
     @property
@@ -338,10 +364,11 @@ class PanelTask:
         return {
             "distance_cm": d / self.scene.px_per_cm,
             "position_px": self.positions.copy(),
-            "success": d < self.radius_px,
+            # With a stop action, only a stop within the radius succeeds.
+            "success": (d < self.radius_px) & (self.stopped | (not self.scenario.stop_action)),
             "steps": self.steps.copy(),
             "view_cm": self.views_cm[self.view],
-            # The camera's move that led to this frame (0-3 by direction; -1 at a start).
+            # The camera's move that led to this frame (0-3 by direction; -1 at a start or after a stop).
             "move": self.moves.copy(),
         }
 
@@ -388,6 +415,7 @@ class PanelTask:
         self.positions[mask] = starts
         self.steps[mask] = 0
         self.moves[mask] = -1
+        self.stopped[mask] = False
         if self.faults.any:
             self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
 
@@ -400,16 +428,19 @@ class PanelTask:
         if (actions < 0).any() or (actions >= n).any():
             raise ConfigError(f"actions must be integers in [0, {n}), got {actions!r}")
         before = self.distance_px()
-        self.moves = actions % 4  # the direction (motion blur follows it)
+        stop = actions == self.scenario.stop_index if self.scenario.stop_action else np.zeros(len(actions), bool)
+        self.stopped = stop
+        self.moves = np.where(stop, -1, actions % 4)  # the direction (motion blur follows it); -1: none
         # Fine moves (actions 4-7) go the same four ways by the fine step, paid per cm moved.
-        length = np.where(actions < 4, 1.0, (self.scenario.fine_step_cm or 0.0) / self.scenario.step_cm)
-        self.positions = self.positions + _MOVES[self.moves] * (self.step_px * length)[:, None]
+        length = np.where(stop, 0.0, np.where(actions < 4, 1.0, (self.scenario.fine_step_cm or 0.0) / self.scenario.step_cm))
+        self.positions = self.positions + _MOVES[self.moves % 4] * (self.step_px * length)[:, None]
         self.steps += 1
         after = self.distance_px()
         reward = np.where(after < before, 1.0, -1.0) * length
         radius = self.radius_px
-        success = after < radius
-        terminated = success | ~self.on_panel(self.positions)
+        inside = after < radius
+        success = inside & stop if self.scenario.stop_action else inside
+        terminated = success | stop | ~self.on_panel(self.positions)
         truncated = ~terminated & (self.steps >= self.view_max_steps[self.view])
         ended = terminated | truncated
         reward[ended] += self.scenario.final_reward_scale * np.clip(1.0 - after[ended] / radius[ended], -1.0, 1.0)

@@ -1,4 +1,4 @@
-"""Run a suite of experiments and write its results: ``python -m armnet_rl.lab.experiments {paper,sparsity,panels,nstep}``.
+"""Run a suite of experiments and write its results: ``python -m armnet_rl.lab.experiments {paper,sparsity,panels,nstep,stop}``.
 
 Each row of :data:`SUITES` is an experiment config (``conf/experiment/<name>.yaml``, which
 ``python train.py +experiment=<name>`` runs on its own) and a list of seeds. The command runs
@@ -183,6 +183,19 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_l1_mixed8_100k", "robot_far",
             "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels, 100k frames", (0, 1),
             overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]", "train.frames=100000")),
+    ],
+    # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
+    # which ends at the first lattice point inside the success radius: the far view's error and
+    # the fine action set's, at one commit.
+    "stop": [
+        Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
+        Row("far_ann_stop", "paper_far_ann", "far, fixed, ANN, stop action", SEEDS, overrides=("env.stop_action=true",)),
+        Row("far_sd_stop", "paper_far", "far, fixed, sigma-delta, stop action", overrides=("env.stop_action=true",)),
+        Row("robot_l1_stop", "robot_far",
+            "far, robot mode, sparse recipe (stored state, motion-compensated, synops loss 0.25, learnt thresholds), stop action",
+            overrides=_STORED_MC + _L1 + ("env.stop_action=true",)),
+        Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action", SEEDS,
+            overrides=("model=ann", "loss.n_steps=3", "env.stop_action=true")),
     ],
 }
 
