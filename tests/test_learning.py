@@ -63,6 +63,24 @@ def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
     assert 0 <= ev["mean_excess_steps"] < res["mean_excess_steps"] and ev["mean_fewest_steps"] >= 1
 
 
+def test_dqn_learns_to_stop_near_the_target(tmp_path):
+    """With the stop action (env.stop_action) the ANN learns to end its episodes itself, within
+    the radius, closer to the nearest lattice point than the paper's game ends them. It needs
+    more frames than the paper's game: measured (seed 0), 0% centred after 1200 and 4000 frames
+    (it never stops yet), 92% after 6000 at 0.16 cm above the lattice limit, where the paper's
+    game centred 96% at 0.35 cm above it."""
+    cfg = make_cfg(
+        "model=ann", "train.frames=6000", "env.num_envs=8", "collector.frames_per_batch=80",
+        "collector.init_random_frames=400", "exploration.annealing_frames=2000", "optim.frames_per_update=5",
+        "eval.every_frames=0", "eval.starts=200", "progress=false", "train.checkpoint_every_frames=100000",
+        "env.max_steps=20", "env.stop_action=true", *_easy_scene(tmp_path),
+    )
+    res = run(cfg, tmp_path / "run")
+    assert res["success_rate"] >= LEARNED, res["success_rate"]
+    assert res["mean_error_cm"] - res["lattice_limit_cm"] < 0.25, (res["mean_error_cm"], res["lattice_limit_cm"])
+    assert res["mean_steps"] < 20  # episodes end by stopping, not at the step limit
+
+
 @pytest.mark.parametrize("mode", [
     ("seq=fixed",),
     ("seq=robot", "model.motion_compensation=true", "loss.synops_weight=0.25", "model.learnable_threshold=true"),
