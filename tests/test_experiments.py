@@ -43,6 +43,12 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
     # A second call finds the result and trains nothing.
     mtime = ev_path.stat().st_mtime_ns
     assert run_main() == 0 and ev_path.stat().st_mtime_ns == mtime
+    # A table of some rows only, in its own folder: the other rows are not in it.
+    part = tmp_path / "part"
+    assert X.main(["tiny", f"out={out}", f"results={part}", "only=tiny_ann_b", "only_table=true", "no_readme=true",
+                   "table_only=true"]) == 0
+    md = (part / "tiny.md").read_text()
+    assert "| second tiny row" in md and "| tiny far ANN" not in md and "old" not in readme.read_text()
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -52,6 +58,7 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
     (["paper", "--jobs", "2"], "argument '--jobs' is not valid: expected key=value"),
     (["paper", "seeds=0,x"], "seeds='0,x' is not valid: expected comma-separated integers"),
     (["paper", "ship=far_fixed_sd"], "ship='far_fixed_sd' is not valid: expected ROW,DEST"),
+    (["paper", "only=far_fixed_sd", "only_table=true"], "only_table=true needs only=ROWS and no_readme=true"),
 ])
 def test_bad_arguments_are_one_line_errors(capsys, argv, message):
     with pytest.raises(SystemExit) as exit_:

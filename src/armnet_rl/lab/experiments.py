@@ -713,6 +713,7 @@ OPTIONS = {
     "dry_run": Option(False, "print the train.py commands and stop"),
     "readme": Option(ROOT / "README.md", "the README whose results block to rewrite", kind=Path),
     "no_readme": Option(False, "leave the README as it is"),
+    "only_table": Option(False, "the table lists only the rows of only= (give it its own results= folder and no_readme=true)"),
     "ship": Option(None, "ROW,DEST: copy ROW's seed-0 policy (config, best.pt, eval.json; no buffer) to DEST, "
                          "e.g. pretrained/NAME", kind=list),
 }
@@ -740,6 +741,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError(f"unknown row {unknown[0]!r} of suite {suite!r}: expected some of {', '.join(sorted(names))}")
         if args.ship and len(args.ship) != 2:
             raise ConfigError(f"ship={','.join(args.ship)!r} is not valid: expected ROW,DEST")
+        if args.only_table and (not args.only or not args.no_readme):
+            raise ConfigError("only_table=true needs only=ROWS and no_readme=true (the README's table lists every row)")
     if args.ship:
         name, dest = args.ship
         row = next(r for r in rows if r.name == name)
@@ -755,7 +758,7 @@ def main(argv: list[str] | None = None) -> int:
         failed += run_netx_check(args.out, suite, args.dry_run)
     if args.dry_run:
         return 0
-    path = write_results(suite, SUITES[suite], args.out, args.results, None, time.time() - t0,
+    path = write_results(suite, rows if args.only_table else SUITES[suite], args.out, args.results, None, time.time() - t0,
                          None if args.no_readme else args.readme)
     print(f"wrote {path}")
     if failed:
