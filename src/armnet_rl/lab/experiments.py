@@ -68,6 +68,7 @@ SEEDS = (0, 1, 2)
 # and the chosen sparsity recipe (synops loss 0.25 with learnt thresholds).
 _STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
 _L1 = ("loss.synops_weight=0.25", "model.learnable_threshold=true")
+_STOP = ("env.stop_action=true", "buffer.alpha=0.6", "train.frames=80000")
 _HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
 SUITES: dict[str, list[Row]] = {
     "paper": [
@@ -186,16 +187,23 @@ SUITES: dict[str, list[Row]] = {
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
-    # the fine action set's, at one commit.
+    # the fine action set's. The stop's recipe: prioritized replay (buffer.alpha=0.6: a stop
+    # within the radius is rare while the policy explores, and its TD error large) and 80k frames;
+    # with uniform replay and 40k frames the ANN never stopped on the validation starts.
     "stop": [
-        Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
-        Row("far_ann_stop", "paper_far_ann", "far, fixed, ANN, stop action", SEEDS, overrides=("env.stop_action=true",)),
-        Row("far_sd_stop", "paper_far", "far, fixed, sigma-delta, stop action", overrides=("env.stop_action=true",)),
+        Row("far_sd_stop", "paper_far", "far, fixed, sigma-delta, stop action, prioritized replay, 80k frames",
+            overrides=_STOP),
         Row("robot_l1_stop", "robot_far",
-            "far, robot mode, sparse recipe (stored state, motion-compensated, synops loss 0.25, learnt thresholds), stop action",
-            overrides=_STORED_MC + _L1 + ("env.stop_action=true",)),
-        Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action", SEEDS,
-            overrides=("model=ann", "loss.n_steps=3", "env.stop_action=true")),
+            "far, robot mode, sparse recipe (stored state, motion-compensated, synops loss 0.25, learnt thresholds), "
+            "stop action, prioritized replay, 80k frames",
+            overrides=_STORED_MC + _L1 + _STOP),
+        Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
+        Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
+            overrides=_STOP[1:]),
+        Row("far_ann_stop", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames", SEEDS,
+            overrides=_STOP),
+        Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
+            SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
     ],
 }
 
