@@ -197,6 +197,11 @@ SUITES: dict[str, list[Row]] = {
             "far, robot mode, sparse recipe (stored state, motion-compensated, synops loss 0.25, learnt thresholds), "
             "stop action, prioritized replay, 80k frames",
             overrides=_STORED_MC + _L1 + _STOP),
+        # The close view (issue #16's last target: 99.9% at a tenth on 3 seeds), its 60k frames
+        # raised in proportion to the far view's 40k -> 80k (a little more: 100k).
+        Row("close_robot_l1_stop", "robot_close",
+            "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames", SEEDS,
+            overrides=_STORED_MC + _L1 + _STOP[:2] + ("train.frames=100000",)),
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
         Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
             overrides=_STOP[1:]),
