@@ -198,10 +198,11 @@ SUITES: dict[str, list[Row]] = {
             "stop action, prioritized replay, 80k frames",
             overrides=_STORED_MC + _L1 + _STOP),
         # The close view (issue #16's last target: 99.9% at a tenth on 3 seeds), its 60k frames
-        # raised in proportion to the far view's 40k -> 80k (a little more: 100k).
+        # raised in proportion to the far view's 40k -> 80k (a little more: 100k), with a buffer of
+        # 60k, the close rows' before (a state ring of 100k is 7.3 GB: two runs at once would not fit 24 GB).
         Row("close_robot_l1_stop", "robot_close",
-            "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames", SEEDS,
-            overrides=_STORED_MC + _L1 + _STOP[:2] + ("train.frames=100000",)),
+            "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k", SEEDS,
+            overrides=_STORED_MC + _L1 + _STOP[:2] + ("train.frames=100000", "buffer.capacity=60000")),
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
         Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
             overrides=_STOP[1:]),
