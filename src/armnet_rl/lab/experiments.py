@@ -195,7 +195,7 @@ SUITES: dict[str, list[Row]] = {
             overrides=_STOP),
         Row("robot_l1_stop", "robot_far",
             "far, robot mode, sparse recipe (stored state, motion-compensated, synops loss 0.25, learnt thresholds), "
-            "stop action, prioritized replay, 80k frames",
+            "stop action, prioritized replay, 80k frames", SEEDS,
             overrides=_STORED_MC + _L1 + _STOP),
         # The close view (issue #16's last target: 99.9% at a tenth on 3 seeds), its 60k frames
         # raised in proportion to the far view's 40k -> 80k (a little more: 100k), with a buffer of
@@ -206,6 +206,10 @@ SUITES: dict[str, list[Row]] = {
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
         Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
             overrides=_STOP[1:]),
+        # Which of the two does it: prioritized replay alone, 80k frames alone (the paper's game).
+        Row("far_ann_per", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay",
+            overrides=_STOP[1:2]),
+        Row("far_ann_80k", "paper_far_ann", "far, fixed, ANN, the paper's game, 80k frames", overrides=_STOP[2:]),
         Row("far_ann_stop", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames", SEEDS,
             overrides=_STOP),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
