@@ -12,9 +12,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e '.[dev]'
 	touch $(STAMP)
 
-# Two workers, one torch thread each (tests/conftest.py): about half the serial time on 2 cores.
+# Two workers, one torch thread each (tests/conftest.py): about half the serial time on 2 cores;
+# worksteal hands a worker that runs out of tests half of the other's, so no long test ends alone.
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2
+	$(PY) -m pytest -q -n 2 --dist worksteal
 
 train: $(STAMP)
 	$(PY) train.py $(ARGS)

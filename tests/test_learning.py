@@ -64,13 +64,12 @@ def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
 
 
 def test_dqn_learns_to_stop_near_the_target(tmp_path):
-    """With the stop action (env.stop_action) the ANN learns to end its episodes itself, within
-    the radius, closer to the nearest lattice point than the paper's game ends them. It needs
-    more frames than the paper's game: measured (seed 0), 0% centred after 1200 and 4000 frames
-    (it never stops yet), 92% after 6000 at 0.16 cm above the lattice limit, where the paper's
-    game centred 96% at 0.35 cm above it."""
+    """With the stop action (env.stop_action) and its recipe's prioritized replay the ANN learns
+    to end its episodes itself, within the radius. It needs more frames than the paper's game:
+    measured (seed 0), 2% centred after 3000 frames (it hardly stops yet), 98.5% after 4000 at
+    0.23 cm above the lattice limit; with uniform replay 0% after 4000 and 92% after 6000."""
     cfg = make_cfg(
-        "model=ann", "train.frames=6000", "env.num_envs=8", "collector.frames_per_batch=80",
+        "model=ann", "train.frames=4000", "buffer.alpha=0.6", "env.num_envs=8", "collector.frames_per_batch=80",
         "collector.init_random_frames=400", "exploration.annealing_frames=2000", "optim.frames_per_update=5",
         "eval.every_frames=0", "eval.starts=200", "progress=false", "train.checkpoint_every_frames=100000",
         "env.max_steps=20", "env.stop_action=true", *_easy_scene(tmp_path),
