@@ -12,10 +12,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e '.[dev]'
 	touch $(STAMP)
 
-# Two workers, one torch thread each (tests/conftest.py): about half the serial time on 2 cores;
-# worksteal hands a worker that runs out of tests half of the other's, so no long test ends alone.
+# Two workers, one torch thread each (tests/conftest.py): about half the serial time on 2 cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist worksteal
+	$(PY) -m pytest -q -n 2
 
 train: $(STAMP)
 	$(PY) train.py $(ARGS)
