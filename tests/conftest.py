@@ -6,9 +6,11 @@ thread everywhere makes the float results, and so the golden runs below, the sam
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 os.environ["OMP_NUM_THREADS"] = "1"  # inherited by subprocesses; before torch is imported
@@ -20,6 +22,7 @@ import torch  # noqa: E402
 import yaml  # noqa: E402
 
 from armnet_rl.allocator import tune_malloc  # noqa: E402
+from armnet_rl.cli import exit_on_user_error  # noqa: E402
 from armnet_rl.scene import builtin_panel  # noqa: E402
 
 torch.set_num_threads(1)
@@ -90,3 +93,28 @@ def _flat(d, prefix=""):
         else:
             out.append((key, v))
     return out
+
+
+# ---------------------------------------------------------------------- the tools' bad input, in this process
+def fails_in_process(entry, match, capsys):
+    """``entry()``, a tool's entry point as its ``__main__`` calls it, run in this process, ends with
+    exit code 2 and one line on stderr holding ``match``. Each tool keeps one case through a new
+    interpreter (``_cli_fails``); the others run here, where starting one costs 8 s on 2 busy cores."""
+    capsys.readouterr()
+    try:
+        code = entry()
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    lines = [l for l in err.splitlines() if l.strip()]
+    assert code == 2, (code, err[-1500:])
+    assert len(lines) == 1 and match in lines[0], err[-1500:]
+
+
+def evaluate_main(*argv):
+    """``evaluate.py ARGV`` as its ``__main__`` runs it."""
+    spec = importlib.util.spec_from_file_location("evaluate_cli", Path(__file__).resolve().parents[1] / "evaluate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    with exit_on_user_error():
+        sys.exit(module.main(list(argv)))

@@ -11,8 +11,10 @@ import torch
 
 from armnet_rl.augment import CameraFaults
 from armnet_rl.errors import ConfigError
+from armnet_rl.deploy import main as deploy_main
 from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
                               run_protocol)
+from conftest import fails_in_process
 from test_training import ROOT, SMALL, make_cfg
 
 
@@ -127,7 +129,7 @@ def test_reach_limit_with_fine_moves_matches_a_search_over_move_sequences(small_
     assert reach_limit_cm(small_scene, t + [9.5 * ppc, 0], 4.0, 6, 1.0) < reach_limit_cm(small_scene, t + [9.5 * ppc, 0], 4.0, 6)
 
 
-def test_robot_protocol_and_cli(trained_run, small_scene):
+def test_robot_protocol_and_cli(trained_run, small_scene, capsys):
     ctl = ArmController(trained_run, max_steps=10)
     starts = edge_starts(small_scene, 8)
     assert starts.shape == (8, 2)
@@ -141,11 +143,12 @@ def test_robot_protocol_and_cli(trained_run, small_scene):
     report = json.loads((trained_run / "robot_protocol.json").read_text())
     assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
     assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
-    for args, message in ((["run=/nonexistent"], "not a directory"), ([f"run={trained_run}", "starts=x"], "starts='x' is not valid"),
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 2 and "not a directory" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    for args, message in (([f"run={trained_run}", "starts=x"], "starts='x' is not valid"),
                           ([f"run={trained_run}", "env.nonsense=1"], "env.nonsense=1 is not valid: Key 'nonsense'")):
-        r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", *args], cwd=ROOT, capture_output=True, text=True,
-                           timeout=300)
-        assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1, r.stderr
+        fails_in_process(lambda: deploy_main(args), message, capsys)
 
 
 def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():

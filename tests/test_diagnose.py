@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armnet_rl.lab.diagnose import FAILURE_KINDS, failure_kind
+from armnet_rl.cli import exit_on_user_error
+from armnet_rl.lab.diagnose import FAILURE_KINDS, failure_kind, main as diagnose_main
+from conftest import fails_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN = [np.nan, np.nan]
@@ -36,13 +38,16 @@ def test_diagnosis_of_a_shipped_policy(tmp_path):
     assert "centred of 48 starts" in r.stdout
 
 
-@pytest.mark.parametrize("args, match", [
-    (["max_paths=-3"], "max_paths='-3' is not valid"),
-    (["run=/nonexistent/run"], "is not a directory"),
-    ([], "missing run=PATH"),
-])
-def test_bad_input_is_one_line_and_exit_2(args, match):
-    argv = args if any(a.startswith("run=") for a in args) or not args else ["run=pretrained/far_ann", *args]
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.diagnose", *argv], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 2 and match in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+def test_bad_input_is_one_line_and_exit_2(capsys):
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.diagnose", "run=pretrained/far_ann", "max_paths=-3"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "max_paths='-3' is not valid" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    # The others in this process, as diagnose's __main__ runs them.
+    for argv, match in [(["run=/nonexistent/run"], "is not a directory"), ([], "missing run=PATH")]:
+        fails_in_process(lambda: _diagnose_main(argv), match, capsys)
+
+
+def _diagnose_main(argv):
+    with exit_on_user_error():
+        sys.exit(diagnose_main(argv))

@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from conftest import fails_in_process
 from test_training import ROOT
 
 pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' extra: pip install -e '.[peer]'")
@@ -33,8 +34,9 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
     assert out["ratio_train_s"] == pytest.approx(ours["train_s"] / sb3["train_s"], rel=0.01)
 
 
-def test_peer_bench_refuses_bad_options():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "peer", "frames=0"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    assert r.stderr.strip() == "error: python -m armnet_rl.lab.bench peer: frames=0 is not valid: expected a number >= 1"
+def test_peer_bench_refuses_bad_options(capsys):
+    # In this process, before any side starts (the bench's exit code 2 through a new interpreter: test_reliability).
+    from armnet_rl.lab.bench import __main__ as bench
+
+    fails_in_process(lambda: bench.main(["peer", "frames=0"]),
+                     "error: python -m armnet_rl.lab.bench peer: frames=0 is not valid: expected a number >= 1", capsys)

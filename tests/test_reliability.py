@@ -13,7 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from armnet_rl.cli import exit_on_user_error
+from armnet_rl.config import validate
 from armnet_rl.errors import DivergedError
+from conftest import evaluate_main, fails_in_process
 from test_training import ROOT, SMALL, make_cfg
 
 RUN = ["model=ann", "seq=fixed", "train.frames=800", *SMALL, "train.checkpoint_every_frames=80"]
@@ -127,6 +130,7 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(
 
 # ---------------------------------------------------------------------- bad input from the command line
 def _cli_fails(args, match, tmp_path):
+    """``python ARGS`` in a new interpreter ends with exit code 2 and ``match`` in its last line."""
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     r = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 2, (r.returncode, r.stderr[-1500:])
@@ -134,6 +138,16 @@ def _cli_fails(args, match, tmp_path):
     assert lines and match in lines[-1], r.stderr[-1500:]
     assert "Traceback" not in r.stderr
     return r
+
+
+def train_main(*overrides, run_dir):
+    """What ``train.py``'s task does before training, in this process: validate, then run."""
+    from armnet_rl.training import run
+
+    cfg = make_cfg(*overrides)
+    with exit_on_user_error():
+        validate(cfg)
+        run(cfg, run_dir)
 
 
 @pytest.fixture()
@@ -170,15 +184,27 @@ def bad_files(tmp_path):
         ("ok.png", "ok.yaml", ["device=abacus"], "device='abacus' is not valid"),
     ],
 )
-def test_train_cli_refuses_bad_scenes_and_values(bad_files, image, annotation, extra, match):
+def test_train_refuses_bad_scenes_and_values(bad_files, image, annotation, extra, match, capsys):
     run_dir = bad_files / "run"
-    _cli_fails(["train.py", f"env.scene.image={bad_files / image}", f"env.scene.annotation={bad_files / annotation}",
-                *extra, f"hydra.run.dir={run_dir}", "progress=false"], match, bad_files)
+    fails_in_process(lambda: train_main(f"env.scene.image={bad_files / image}",
+                                        f"env.scene.annotation={bad_files / annotation}", *extra, run_dir=run_dir),
+                     match, capsys)
     # Nothing that looks like a finished run is left behind.
     assert not (run_dir / "eval.json").exists() and not (run_dir / "checkpoints").exists()
 
 
-def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo):
+@pytest.mark.parametrize("image, extra, match", [
+    ("missing.png", [], "panel image not found"),
+    ("ok.png", ["model.threshold=-0.5"], "model.threshold=-0.5"),
+])
+def test_train_cli_refuses_a_bad_scene_and_a_bad_value(bad_files, image, extra, match):
+    run_dir = bad_files / "run"
+    _cli_fails(["train.py", f"env.scene.image={bad_files / image}", f"env.scene.annotation={bad_files / 'ok.yaml'}",
+                *extra, f"hydra.run.dir={run_dir}", "progress=false"], match, bad_files)
+    assert not (run_dir / "eval.json").exists() and not (run_dir / "checkpoints").exists()
+
+
+def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo, capsys):
     from armnet_rl.training import run
 
     run_dir = tmp_path / "run"
@@ -189,12 +215,12 @@ def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo):
     _cli_fails(["train.py", "resume=true", f"hydra.run.dir={run_dir}"], "not a readable checkpoint", tmp_path)
     _cli_fails(["evaluate.py", f"run={run_dir}"], "not a readable checkpoint", tmp_path)
     torch.save({"weights": 1}, last)
-    _cli_fails(["evaluate.py", f"run={run_dir}"], "not an armnet_rl checkpoint", tmp_path)
+    fails_in_process(lambda: evaluate_main(f"run={run_dir}"), "not an armnet_rl checkpoint", capsys)
     # A truncated best.pt (the weights the run reports on) is refused too.
     last.write_bytes(data)
     best = run_dir / "checkpoints" / "best.pt"
     best.write_bytes(best.read_bytes()[:100])
-    _cli_fails(["evaluate.py", f"run={run_dir}"], "best.pt' is not a readable checkpoint", tmp_path)
+    fails_in_process(lambda: evaluate_main(f"run={run_dir}"), "best.pt' is not a readable checkpoint", capsys)
     best.unlink()
     # A checkpoint of another model kind under a run whose weights are then loaded.
     ck = torch.load(io_bytes(data), weights_only=False)
@@ -202,7 +228,7 @@ def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo):
     ck["model_kind"] = "sigma_delta"
     ck["model"] = {"bogus": torch.zeros(1)}
     torch.save(ck, last)
-    _cli_fails(["evaluate.py", f"run={run_dir}"], "do not fit model=sigma_delta", tmp_path)
+    fails_in_process(lambda: evaluate_main(f"run={run_dir}"), "do not fit model=sigma_delta", capsys)
 
 
 def io_bytes(data: bytes):
@@ -211,14 +237,19 @@ def io_bytes(data: bytes):
     return io.BytesIO(data)
 
 
-def test_bench_and_summary_refuse_bad_arguments(tmp_path):
+def test_bench_and_summary_refuse_bad_arguments(tmp_path, capsys):
+    from armnet_rl.lab import summary
+    from armnet_rl.lab.bench import __main__ as bench
+
     _cli_fails(["-m", "armnet_rl.lab.bench", "gpu"], "bench command must be one of", tmp_path)
     _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}"], "holds no runs", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", str(tmp_path)], "expected key=value", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary"], "dir=PATH is missing", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", "env=close"], "expected key=value with key one of dir", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path}", f"dir={tmp_path}"], "given twice", tmp_path)
+    fails_in_process(lambda: bench.main(["replay", "capacity=0"]), "capacity=0 is not valid: expected a number >= 1",
+                     capsys)
+    for argv, match in [([f"dir={tmp_path}"], "holds no runs"), ([str(tmp_path)], "expected key=value"),
+                        ([], "dir=PATH is missing"),
+                        ([f"dir={tmp_path}", "env=close"], "expected key=value with key one of dir"),
+                        ([f"dir={tmp_path}", f"dir={tmp_path}"], "given twice")]:
+        fails_in_process(lambda: summary.main(argv), match, capsys)
 
 
 def test_same_seed_same_eval_json(tmp_path, photo):

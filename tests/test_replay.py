@@ -1,11 +1,6 @@
 """The replay buffer stores each camera frame once and gives back the collector's frame stacks."""
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
@@ -86,25 +81,20 @@ def test_too_many_episode_starts_stop_the_run(tmp_path):
 
 
 def test_bench_replay_reports_the_buffer_against_the_stacks_stored_whole():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "capacity=2000", "samples=5"],
-                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout)
+    # In this process: the bench's figures are its own buffer's, measured on it (a new interpreter
+    # would add 8 s of imports to each). Its exit code 2 on a bad value: test_reliability.
+    from armnet_rl.lab.bench import replay_bench
+
+    out = replay_bench.main(["capacity=2000", "samples=5"])
     frame = 3 * 40 * 40
     assert out["capacity"] == 2000 and out["frames_written"] >= 2000  # each transition's next frame, and resets
     assert out["stacks_bytes_per_transition"] > 10 * frame  # five frames and the next five
     assert frame < out["bytes_per_transition"] < out["stacks_bytes_per_transition"] / 3
     assert out["rss_full_mb"] > 0 and out["sample_ms"] > 0
     # The stored-state learner: each state once, where the rows held a state and a next state.
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "learner=stored", "capacity=1600", "samples=5"],
-                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout)
+    out = replay_bench.main(["learner=stored", "capacity=1600", "samples=5"])
     assert out["learner"] == "stored" and out["stacks_bytes_per_transition"] > 2 * 72_000  # two states of 18,246 numbers
     assert out["bytes_per_transition"] < 0.62 * out["stacks_bytes_per_transition"]  # one state, 1.2 with the margin
-    bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "replay", "capacity=0"],
-                         capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "capacity=0 is not valid: expected a number >= 1" in bad.stderr
 
 
 @pytest.mark.parametrize("mode", [("model=sigma_delta", "seq=fixed"), ("model=ann", "seq=variable"),

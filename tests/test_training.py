@@ -13,7 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from armnet_rl.config import register
-from conftest import assert_matches_golden
+from conftest import assert_matches_golden, evaluate_main, fails_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 register()
@@ -226,7 +226,7 @@ def test_resume_without_checkpoint_exits_2(tmp_path):
     assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo):
+def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo, capsys):
     run = tmp_path / "run"
     r = _cli("train.py", "model=sigma_delta", "seq=fixed", "train.frames=160", *SMALL, *photo, f"hydra.run.dir={run}")
     assert r.returncode == 0, r.stderr[-2000:]
@@ -236,10 +236,11 @@ def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo):
     assert "centred" in r.stdout and (run / "eval_far_variable.json").is_file()
     ev = json.loads((run / "eval_far_variable.json").read_text())
     assert ev["seq"] == "variable" and ev["n_starts"] == 12
-    r = _cli("evaluate.py", f"run={tmp_path}")
-    assert r.returncode == 2 and "not a run directory" in r.stderr
-    r = _cli("evaluate.py", f"run={run}", "--help")  # --help anywhere: the usage, nothing evaluated
-    assert r.returncode == 0 and "env=close|far|varying" in r.stdout and "seq=fixed|robot|variable" in r.stdout
+    fails_in_process(lambda: evaluate_main(f"run={tmp_path}"), "not a run directory", capsys)
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main(f"run={run}", "--help")  # --help anywhere: the usage, nothing evaluated
+    out = capsys.readouterr().out
+    assert exc.value.code == 0 and "env=close|far|varying" in out and "seq=fixed|robot|variable" in out
 
 
 def test_varying_distance_run_is_evaluated_at_each_view(tmp_path, photo):
