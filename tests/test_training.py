@@ -72,6 +72,37 @@ def test_each_model_and_seq_trains_and_writes_its_files(tmp_path, photo, model, 
     assert_matches_golden(f"small_{model}_{seq}", ev)
 
 
+@pytest.mark.parametrize("seq", ["fixed", "variable"])
+def test_random_actions_take_the_stop_at_the_share_asked(tmp_path, photo, seq):
+    """exploration.random_stop=S: a random action (the warm-up's, epsilon's) is the stop with
+    probability S, a move otherwise, and the greedy policy still stops; null (the default): the
+    stop is one of the uniform random actions (1/5). 0: random actions never stop."""
+    from armnet_rl.training import build, collect
+
+    shares = {}
+    for share in ("0", "0.5", "null"):
+        cfg = make_cfg("model=sigma_delta", f"seq={seq}", "env.stop_action=true", f"exploration.random_stop={share}",
+                       *SMALL, "collector.frames_per_batch=400", "env.num_envs=40", *photo)
+        p = build(cfg, tmp_path / share)
+        it = iter(p.collector)
+        warm = collect(p, it, frames=0)  # the first of collector.init_random_frames: random actions only
+        shares[share] = float((warm["action"].argmax(-1) == 4).float().mean())
+        if share == "0":
+            # eps = 1 after the warm-up: still no stop; eps = 0, a network that ranks the stop first
+            # (its bias far above any Q the frames add): all stop.
+            p.egreedy.eps.fill_(1.0)
+            assert int((collect(p, it, frames=400)["action"].argmax(-1) == 4).sum()) == 0
+            last = [m for m in p.qnet.modules() if isinstance(m, torch.nn.Linear)][-1]
+            with torch.no_grad():
+                last.weight.zero_()
+                last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.0, 100.0]))
+            p.egreedy.eps.fill_(0.0)
+            assert bool((collect(p, it, frames=800)["action"].argmax(-1) == 4).all())
+        p.collector.shutdown()
+    # 400 draws each: 3 standard deviations are 0.075 at 0.5, 0.06 at 0.2.
+    assert shares["0"] == 0 and abs(shares["0.5"] - 0.5) < 0.075 and abs(shares["null"] - 0.2) < 0.06, shares
+
+
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
 # The second also carries the weights' moving average (eval.ema_decay) across the resume.
@@ -212,6 +243,8 @@ def _cli(*args, timeout=300):
          "env.scene.seed, .style and .panels are the built-in panel's"),
         (["loss.n_steps=0"], "loss.n_steps=0 is not valid: expected a number > 0"),
         (["env.stop_action=maybe"], "env.stop_action"),
+        (["exploration.random_stop=0.1"], "exploration.random_stop=0.1 is not valid without a stop action"),
+        (["env.stop_action=true", "exploration.random_stop=2"], "exploration.random_stop=2.0 is not valid: expected a number in [0, 1] or null"),
     ],
 )
 def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):

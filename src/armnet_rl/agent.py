@@ -55,6 +55,7 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictPrioritizedReplayBuffer
 from torchrl.envs import Compose, MultiStepTransform
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
@@ -279,18 +280,61 @@ def make_value_network(cfg, qnet, action_spec) -> QValueActor:
     return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
 
 
-def make_exploration(e: ExplorationConfig, actor, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
-    """Epsilon-greedy policy (``e``: ``cfg.exploration``); call ``egreedy.step(frames)`` as frames are collected."""
-    egreedy = EGreedyModule(action_spec, eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames)
+class StopShareEGreedy(EGreedyModule):
+    """Epsilon-greedy whose random action is the stop with probability ``stop_share`` and one of
+    the moves, uniformly, otherwise (TorchRL's ``EGreedyModule`` draws uniformly over every action).
+
+    ``spec``: the env's one-hot action spec, the stop at ``stop_index``. The greedy action is
+    kept with probability ``1 - eps``, whatever it is, the stop included."""
+
+    def __init__(self, spec, stop_index: int, stop_share: float, **kwargs):
+        moves = spec.clone()
+        moves.update_mask(torch.arange(spec.space.n) != stop_index)  # rand() draws among the moves only
+        super().__init__(moves, **kwargs)
+        self.stop_index, self.stop_share = stop_index, stop_share
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return tensordict
+        action = tensordict.get(self.action_key)  # [*B, n_actions], one-hot
+        u = torch.rand(tensordict.shape, device=self.eps.device)
+        explore = (u < self.eps)[..., None]
+        stop = (u < self.eps * self.stop_share)[..., None]  # a share of the exploring steps
+        spec = self.spec[self.action_key]
+        move = (spec if spec.shape == action.shape else spec.expand(action.shape)).rand().to(action.device)
+        stop_action = torch.zeros_like(action)
+        stop_action[..., self.stop_index] = 1
+        tensordict.set(self.action_key, torch.where(explore, torch.where(stop, stop_action, move), action))
+        return tensordict
+
+
+def make_exploration(e: ExplorationConfig, actor, action_spec, stop_index: int | None = None,
+                     ) -> tuple[TensorDictSequential, EGreedyModule]:
+    """Epsilon-greedy policy (``e``: ``cfg.exploration``); call ``egreedy.step(frames)`` as frames are collected.
+
+    ``stop_index``: the stop action's index (``Scenario.stop_index``); with ``e.random_stop`` set,
+    a random action is the stop with that probability (:class:`StopShareEGreedy`)."""
+    kwargs = dict(eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames)
+    if e.random_stop is None:
+        egreedy = EGreedyModule(action_spec, **kwargs)
+    else:
+        egreedy = StopShareEGreedy(action_spec, stop_index, e.random_stop, **kwargs)
     return TensorDictSequential(actor, egreedy), egreedy
+
+
+def acts_in_warm_up(cfg) -> bool:
+    """The policy, at eps = 1, takes the Collector's random warm-up frames (``training.collect``):
+    a stateful policy, whose state must follow the episodes, and an exploration with its own share
+    of random stops (the Collector's random actions are uniform over the env's action spec)."""
+    return is_stateful(cfg) or cfg.exploration.random_stop is not None
 
 
 def make_collector(cfg, env, policy) -> Collector:
     return Collector(
         env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
-        # A stateful policy acts during the warm-up too (training.collect: random actions, eps = 1):
-        # the Collector's own random frames would leave its state at zero mid-episode.
-        init_random_frames=0 if is_stateful(cfg) else cfg.collector.init_random_frames,
+        # Some policies act during the warm-up too (acts_in_warm_up; training.collect: eps = 1): the
+        # Collector's own random frames would leave a stateful policy's state at zero mid-episode.
+        init_random_frames=0 if acts_in_warm_up(cfg) else cfg.collector.init_random_frames,
         device=cfg.device, storing_device="cpu", auto_register_policy_transforms=True,
     )
 

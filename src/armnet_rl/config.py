@@ -206,6 +206,11 @@ class ExplorationConfig:
     eps_start: float = 1.0
     eps_end: float = 0.05
     annealing_frames: int = 20_000
+    # With env.stop_action: the probability that a random action is the stop (the rest uniform over
+    # the moves; armnet_rl.agent.StopShareEGreedy). null: uniform over every action, the stop
+    # included (1/5 with the paper's moves, 1/9 with the fine set), TorchRL's EGreedyModule as it is.
+    # Lower: exploring episodes last longer before a random stop ends them.
+    random_stop: Optional[float] = None
 
 
 @dataclass
@@ -416,6 +421,13 @@ def validate(cfg: DictConfig | Config) -> None:
         v = getattr(c.exploration, name)
         if not 0 <= v <= 1:
             raise ConfigError(f"exploration.{name}={v!r} is not valid: expected a number in [0, 1]")
+    rs = c.exploration.random_stop
+    if rs is not None:
+        if isinstance(rs, bool) or not isinstance(rs, (int, float)) or not 0 <= rs <= 1:
+            raise ConfigError(f"exploration.random_stop={rs!r} is not valid: expected a number in [0, 1] or null")
+        if not c.env.stop_action:
+            raise ConfigError(f"exploration.random_stop={rs!r} is not valid without a stop action: "
+                              "expected env.stop_action=true, or exploration.random_stop=null")
     _device(c.device)
     if c.collector.frames_per_batch % c.env.num_envs:
         raise ConfigError(

@@ -68,7 +68,7 @@ def build(cfg, run_dir: Path) -> Parts:
     scene = A.make_scene(cfg.env.scene)
     env = A.make_train_env(cfg, A.make_train_scenes(cfg.env.scene, scene), seed=cfg.seed)
     actor, qnet = A.make_actor(cfg, env.action_spec)
-    policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec)
+    policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec, A.run_scenario(cfg.env).stop_index)
     collector = A.make_collector(cfg, env, policy)
     value = A.make_value_network(cfg, qnet, env.action_spec)
     loss, target = A.make_loss(cfg.loss, value)
@@ -81,10 +81,10 @@ def build(cfg, run_dir: Path) -> Parts:
 
 
 def collect(p: Parts, it, frames: int):
-    """The next collector batch. A stateful policy also acts during the warm-up (the first
-    ``collector.init_random_frames``), with eps forced to 1: its actions are random, its state
-    follows the episodes (see ``agent.make_collector``)."""
-    if not (A.is_stateful(p.cfg) and frames < p.cfg.collector.init_random_frames):
+    """The next collector batch. Some policies also act during the warm-up (the first
+    ``collector.init_random_frames``; ``agent.acts_in_warm_up``), with eps forced to 1: their
+    actions are random, a state follows the episodes (see ``agent.make_collector``)."""
+    if not (A.acts_in_warm_up(p.cfg) and frames < p.cfg.collector.init_random_frames):
         return next(it)
     annealed = p.egreedy.eps.clone()
     p.egreedy.eps.fill_(1.0)

@@ -156,6 +156,12 @@ SUITES: dict[str, list[Row]] = {
         Row("fine_ann_n1", "fine_far", "far, fine action set, fixed, ANN, one-step", SEEDS, overrides=("model=ann",)),
         Row("fine_ann_n3", "fine_far", "far, fine action set, fixed, ANN, 3-step", SEEDS,
             overrides=("model=ann", "loss.n_steps=3")),
+        # The 3-step row's seed 1 ended at 99.43%: longer budgets, as the stop suite found for the
+        # far view (80k frames, prioritized replay), against the 99.9% of issue #13.
+        Row("fine_ann_n3_80k", "fine_far", "far, fine action set, fixed, ANN, 3-step, 80k frames", SEEDS,
+            overrides=("model=ann", "loss.n_steps=3", "train.frames=80000")),
+        Row("fine_ann_n3_per80k", "fine_far", "far, fine action set, fixed, ANN, 3-step, prioritized replay, 80k frames",
+            SEEDS, overrides=("model=ann", "loss.n_steps=3", "buffer.alpha=0.6", "train.frames=80000")),
         Row("photo_ann_n1", "photo_far", "photo scene, far, fixed, ANN, one-step", overrides=("model=ann",)),
         Row("photo_ann_n3", "photo_far", "photo scene, far, fixed, ANN, 3-step", overrides=("model=ann", "loss.n_steps=3")),
         Row("varying_ann_n1", "varying", "views 20-40 cm, fixed, ANN, one-step", overrides=("model=ann",)),
