@@ -165,10 +165,10 @@ SUITES: dict[str, list[Row]] = {
         # The same budget for the rows below 99.9% at 40k (60k for the views).
         Row("fine_sd_n3_80k", "fine_far", "far, fine action set, fixed, sigma-delta, 3-step, 80k frames", SEEDS,
             overrides=("loss.n_steps=3", "train.frames=80000")),
-        Row("photo_ann_80k", "photo_far", "photo scene, far, fixed, ANN, one-step, 80k frames",
+        Row("photo_ann_80k", "photo_far", "photo scene, far, fixed, ANN, one-step, 80k frames", SEEDS,
             overrides=("model=ann", "train.frames=80000")),
         Row("photo_ann_per80k", "photo_far", "photo scene, far, fixed, ANN, one-step, prioritized replay, 80k frames",
-            overrides=("model=ann", "buffer.alpha=0.6", "train.frames=80000")),
+            SEEDS, overrides=("model=ann", "buffer.alpha=0.6", "train.frames=80000")),
         Row("varying_ann_120k", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames",
             overrides=("model=ann", "train.frames=120000")),
         Row("photo_ann_n1", "photo_far", "photo scene, far, fixed, ANN, one-step", overrides=("model=ann",)),
