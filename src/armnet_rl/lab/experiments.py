@@ -169,7 +169,7 @@ SUITES: dict[str, list[Row]] = {
             overrides=("model=ann", "train.frames=80000")),
         Row("photo_ann_per80k", "photo_far", "photo scene, far, fixed, ANN, one-step, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "buffer.alpha=0.6", "train.frames=80000")),
-        Row("varying_ann_120k", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames",
+        Row("varying_ann_120k", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames", SEEDS,
             overrides=("model=ann", "train.frames=120000")),
         Row("photo_ann_n1", "photo_far", "photo scene, far, fixed, ANN, one-step", overrides=("model=ann",)),
         Row("photo_ann_n3", "photo_far", "photo scene, far, fixed, ANN, 3-step", overrides=("model=ann", "loss.n_steps=3")),
