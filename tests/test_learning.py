@@ -63,18 +63,21 @@ def test_dqn_learns_on_a_small_scene_around_the_target(tmp_path):
     assert 0 <= ev["mean_excess_steps"] < res["mean_excess_steps"] and ev["mean_fewest_steps"] >= 1
 
 
+# The stop's learning run (on _easy_scene); tools/stop_share.py runs it at other exploration.random_stop.
+STOP_RUN = (
+    "model=ann", "train.frames=4000", "buffer.alpha=0.6", "env.num_envs=8", "collector.frames_per_batch=80",
+    "collector.init_random_frames=400", "exploration.annealing_frames=2000", "optim.frames_per_update=5",
+    "eval.every_frames=0", "eval.starts=200", "progress=false", "train.checkpoint_every_frames=100000",
+    "env.max_steps=20", "env.stop_action=true",
+)
+
+
 def test_dqn_learns_to_stop_near_the_target(tmp_path):
     """With the stop action (env.stop_action) and its recipe's prioritized replay the ANN learns
     to end its episodes itself, within the radius. It needs more frames than the paper's game:
     measured (seed 0), 2% centred after 3000 frames (it hardly stops yet), 98.5% after 4000 at
     0.23 cm above the lattice limit; with uniform replay 0% after 4000 and 92% after 6000."""
-    cfg = make_cfg(
-        "model=ann", "train.frames=4000", "buffer.alpha=0.6", "env.num_envs=8", "collector.frames_per_batch=80",
-        "collector.init_random_frames=400", "exploration.annealing_frames=2000", "optim.frames_per_update=5",
-        "eval.every_frames=0", "eval.starts=200", "progress=false", "train.checkpoint_every_frames=100000",
-        "env.max_steps=20", "env.stop_action=true", *_easy_scene(tmp_path),
-    )
-    res = run(cfg, tmp_path / "run")
+    res = run(make_cfg(*STOP_RUN, *_easy_scene(tmp_path)), tmp_path / "run")
     assert res["success_rate"] >= LEARNED, res["success_rate"]
     assert res["mean_error_cm"] - res["lattice_limit_cm"] < 0.25, (res["mean_error_cm"], res["lattice_limit_cm"])
     assert res["mean_steps"] < 20  # episodes end by stopping, not at the step limit
