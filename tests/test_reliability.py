@@ -182,6 +182,10 @@ def bad_files(tmp_path):
         ("ok.png", "ok.yaml", ["model.threshold=-0.5"], "model.threshold=-0.5"),
         ("ok.png", "ok.yaml", ["env.obs_size=0"], "env.obs_size=0"),
         ("ok.png", "ok.yaml", ["device=abacus"], "device='abacus' is not valid"),
+        ("ok.png", "ok.yaml", ["exploration.coarse_frames=1000"],
+         "exploration.coarse_frames=1000 is not valid with env.actions=paper: expected env.actions=fine"),
+        ("ok.png", "ok.yaml", ["env.actions=fine", "exploration.coarse_frames=40000"],
+         "exploration.coarse_frames=40000 is not valid: expected a whole number of frames in [0, train.frames=40000)"),
     ],
 )
 def test_train_refuses_bad_scenes_and_values(bad_files, image, annotation, extra, match, capsys):

@@ -103,6 +103,49 @@ def test_random_actions_take_the_stop_at_the_share_asked(tmp_path, photo, seq):
     assert shares["0"] == 0 and abs(shares["0.5"] - 0.5) < 0.075 and abs(shares["null"] - 0.2) < 0.06, shares
 
 
+@pytest.mark.parametrize("mode", [("model=ann", "seq=fixed"),
+                                  ("model=sigma_delta", "seq=robot", "seq.learner=stored")], ids=["ann-fixed", "robot-stored"])
+def test_the_coarse_first_curriculum_holds_the_fine_moves_back(tmp_path, photo, mode):
+    """exploration.coarse_frames=N: before N collected frames no fine move (actions 4-7) is taken,
+    at random or greedily, and the learner's max is over the coarse moves; from N on, every action.
+    The weights kept for the final evaluation are never those of the coarse phase."""
+    from armnet_rl.training import build, collect, keep_if_best
+
+    cfg = make_cfg(*mode, "env.actions=fine", "exploration.coarse_frames=800", *SMALL, "collector.frames_per_batch=400",
+                   "env.num_envs=40", "train.frames=2000", *photo)
+    p = build(cfg, tmp_path)
+    it = iter(p.collector)
+    fine = lambda td: int(((td["action"].argmax(-1) >= 4) & (td["action"].argmax(-1) < 8)).sum())
+    assert fine(collect(p, it, frames=0)) == 0  # the warm-up's random actions
+    last = [m for m in p.qnet.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():  # a network that ranks "fine down" first, then "down"
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 50.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0]))
+    p.egreedy.eps.fill_(0.0)
+    data = collect(p, it, frames=400)
+    assert bool((data["action"].argmax(-1) == 1).all())  # greedy, the fine move held back
+    # The learner's value network (the targets' max, double DQN's choice) keeps to the mask too.
+    value = p.agent.loss.value_network
+    batch = data.reshape(-1)[:16].exclude("action_mask")
+    if "seq.learner=stored" in mode:
+        batch = batch.exclude("action")
+    with torch.no_grad():
+        out = value(batch)
+    assert torch.allclose(out["chosen_action_value"].squeeze(-1), torch.full((16,), 50.0), atol=1e-3)
+    assert keep_if_best(p, {"success_rate": 1.0, "mean_error_cm": 0.0}, 400) is None and p.best is None
+    p.agent.store(data)
+    data = collect(p, it, frames=800)  # the curriculum is over: the fine move, greedily
+    assert bool((data["action"].argmax(-1) == 5).all())
+    with torch.no_grad():
+        assert torch.allclose(value(batch)["chosen_action_value"].squeeze(-1), torch.full((16,), 100.0), atol=1e-3)
+    keep_if_best(p, {"success_rate": 0.5, "mean_error_cm": 1.0}, 800)
+    assert p.best["frames"] == 800
+    p.egreedy.eps.fill_(1.0)
+    # Random actions over all 8 once it is over: 400 draws, half fine (3 sd: 0.075).
+    assert abs(fine(collect(p, it, frames=1200)) / 400 - 0.5) < 0.075
+    p.collector.shutdown()
+
+
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
 # The second also carries the weights' moving average (eval.ema_decay) across the resume.

@@ -68,6 +68,9 @@ from .replay import STATE_IDS, FrameStore, StackFrames, n_step_rows
 from .scene import PanelScene, builtin_panel
 from .task import RandomStarts, Scenario, scenario_from
 
+#: Where the coarse-first curriculum writes the actions allowed (:class:`CoarseFirst`).
+ACTION_MASK_KEY = "action_mask"
+
 __all__ = [
     "Agent",
     "StoredStateQNet",
@@ -76,6 +79,8 @@ __all__ = [
     "make_train_scenes",
     "make_train_env",
     "make_actor",
+    "make_curriculum",
+    "CoarseFirst",
     "make_exploration",
     "make_collector",
     "make_frame_store",
@@ -262,22 +267,61 @@ def make_learner_qnet(cfg, qnet) -> TensorDictModuleBase | None:
     return None
 
 
-def make_actor(cfg, action_spec, weights: dict | None = None) -> tuple[QValueActor, TensorDictModuleBase]:
+class CoarseFirst(TensorDictModuleBase):
+    """The fine action set's curriculum (``exploration.coarse_frames``): writes the actions allowed
+    now under ``"action_mask"`` ``[*B, n_actions]`` (bool), which the greedy choice, the random
+    actions and the learner's targets keep to (TorchRL's ``action_mask_key``).
+
+    Until :meth:`set_frames` is told of ``coarse_frames`` collected frames, only the coarse moves
+    (actions 0-3) and the stop are allowed; every action from then on. The rule is a function of
+    the frame count alone, so a resumed run gets the same masks. Only training builds it: a trained
+    policy (``evaluate.py``, the controller) has every action."""
+
+    def __init__(self, n_actions: int, coarse_frames: int):
+        super().__init__()
+        self.in_keys, self.out_keys = [], [ACTION_MASK_KEY]
+        index = torch.arange(n_actions)
+        self.coarse = (index < 4) | (index >= 8)  # not the fine moves (4-7); the stop is the last
+        self.coarse_frames = coarse_frames
+        self.open = False
+
+    def set_frames(self, frames: int) -> None:
+        """``frames``: collected so far."""
+        self.open = frames >= self.coarse_frames
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        allowed = torch.ones_like(self.coarse) if self.open else self.coarse
+        td.set(ACTION_MASK_KEY, allowed.to(td.device).expand(*td.batch_size, len(allowed)).clone())
+        return td
+
+
+def make_curriculum(e: ExplorationConfig, n_actions: int) -> CoarseFirst | None:
+    """The coarse-first curriculum (``e``: ``cfg.exploration``), or None without ``coarse_frames``."""
+    return CoarseFirst(n_actions, e.coarse_frames) if e.coarse_frames else None
+
+
+def _q_actor(module, action_spec, curriculum: CoarseFirst | None) -> QValueActor:
+    if curriculum is None:
+        return QValueActor(module, in_keys=list(module.in_keys), spec=action_spec, action_space="one_hot")
+    return QValueActor(TensorDictSequential(module, curriculum), spec=action_spec, action_space="one_hot",
+                       action_mask_key=ACTION_MASK_KEY)
+
+
+def make_actor(cfg, action_spec, weights: dict | None = None, curriculum: CoarseFirst | None = None,
+               ) -> tuple[QValueActor, TensorDictModuleBase]:
     """The greedy actor that acts in the env, and the Q-module it wraps (``.net`` is ArmNet, with
-    ``weights`` loaded if given)."""
+    ``weights`` loaded if given). ``curriculum``: its mask limits the greedy action (training)."""
     qnet = make_run_qnet(cfg, cfg.seq.mode, action_spec.shape[-1], weights)
     if cfg.train.compile:
         qnet.net.compile()  # in place: the state_dict keeps its names
-    actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
-    return actor.to(cfg.device), qnet
+    return _q_actor(qnet, action_spec, curriculum).to(cfg.device), qnet
 
 
-def make_value_network(cfg, qnet, action_spec) -> QValueActor:
-    """What the loss trains: the acting actor's network, or its window re-run in variable mode."""
+def make_value_network(cfg, qnet, action_spec, curriculum: CoarseFirst | None = None) -> QValueActor:
+    """What the loss trains: the acting actor's network, or its window re-run in variable mode.
+    ``curriculum``: its mask limits the target's max (and double DQN's choice) to the actions allowed."""
     learner = make_learner_qnet(cfg, qnet)
-    if learner is not None:
-        return QValueActor(learner, in_keys=list(learner.in_keys), spec=action_spec, action_space="one_hot")
-    return QValueActor(qnet, in_keys=list(qnet.in_keys), spec=action_spec, action_space="one_hot")
+    return _q_actor(qnet if learner is None else learner, action_spec, curriculum)
 
 
 class StopShareEGreedy(EGreedyModule):
@@ -301,7 +345,10 @@ class StopShareEGreedy(EGreedyModule):
         explore = (u < self.eps)[..., None]
         stop = (u < self.eps * self.stop_share)[..., None]  # a share of the exploring steps
         spec = self.spec[self.action_key]
-        move = (spec if spec.shape == action.shape else spec.expand(action.shape)).rand().to(action.device)
+        spec = spec.clone() if spec.shape == action.shape else spec.expand(action.shape)
+        if self.action_mask_key is not None:  # the curriculum's mask, and never the stop
+            spec.update_mask(tensordict.get(self.action_mask_key) & (torch.arange(action.shape[-1]) != self.stop_index))
+        move = spec.rand().to(action.device)
         stop_action = torch.zeros_like(action)
         stop_action[..., self.stop_index] = 1
         tensordict.set(self.action_key, torch.where(explore, torch.where(stop, stop_action, move), action))
@@ -309,12 +356,14 @@ class StopShareEGreedy(EGreedyModule):
 
 
 def make_exploration(e: ExplorationConfig, actor, action_spec, stop_index: int | None = None,
-                     ) -> tuple[TensorDictSequential, EGreedyModule]:
+                     masked: bool = False) -> tuple[TensorDictSequential, EGreedyModule]:
     """Epsilon-greedy policy (``e``: ``cfg.exploration``); call ``egreedy.step(frames)`` as frames are collected.
 
     ``stop_index``: the stop action's index (``Scenario.stop_index``); with ``e.random_stop`` set,
-    a random action is the stop with that probability (:class:`StopShareEGreedy`)."""
-    kwargs = dict(eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames)
+    a random action is the stop with that probability (:class:`StopShareEGreedy`). ``masked``: the
+    random actions keep to the actor's ``"action_mask"`` (:class:`CoarseFirst`)."""
+    kwargs = dict(eps_init=e.eps_start, eps_end=e.eps_end, annealing_num_steps=e.annealing_frames,
+                  action_mask_key=ACTION_MASK_KEY if masked else None)
     if e.random_stop is None:
         egreedy = EGreedyModule(action_spec, **kwargs)
     else:
@@ -325,8 +374,9 @@ def make_exploration(e: ExplorationConfig, actor, action_spec, stop_index: int |
 def acts_in_warm_up(cfg) -> bool:
     """The policy, at eps = 1, takes the Collector's random warm-up frames (``training.collect``):
     a stateful policy, whose state must follow the episodes, and an exploration with its own share
-    of random stops (the Collector's random actions are uniform over the env's action spec)."""
-    return is_stateful(cfg) or cfg.exploration.random_stop is not None
+    of random stops, and the coarse-first curriculum (the Collector's random actions are uniform
+    over the env's action spec)."""
+    return is_stateful(cfg) or cfg.exploration.random_stop is not None or cfg.exploration.coarse_frames > 0
 
 
 def make_collector(cfg, env, policy) -> Collector:
@@ -348,6 +398,8 @@ def buffer_exclude_keys(cfg, qnet) -> list:
         keys += [STATE_KEY, ("next", STATE_KEY)]
     if needs_window(cfg):
         keys += ["observation", ("next", "observation")]
+    if cfg.exploration.coarse_frames:
+        keys += [ACTION_MASK_KEY]  # the learner's value network writes the mask of its time
     keys += ["collector"]
     return keys
 

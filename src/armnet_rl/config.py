@@ -211,6 +211,11 @@ class ExplorationConfig:
     # included (1/5 with the paper's moves, 1/9 with the fine set), TorchRL's EGreedyModule as it is.
     # Lower: exploring episodes last longer before a random stop ends them.
     random_stop: Optional[float] = None
+    # The fine action set's curriculum (beyond the paper): for the first this many collected frames
+    # the policy, its random actions and the learner's targets keep to the four coarse moves (and
+    # the stop); every action after (armnet_rl.agent.CoarseFirst). 0: every action from the start.
+    # Needs env.actions=fine and fewer frames than train.frames.
+    coarse_frames: int = 0
 
 
 @dataclass
@@ -428,6 +433,14 @@ def validate(cfg: DictConfig | Config) -> None:
         if not c.env.stop_action:
             raise ConfigError(f"exploration.random_stop={rs!r} is not valid without a stop action: "
                               "expected env.stop_action=true, or exploration.random_stop=null")
+    cf = c.exploration.coarse_frames
+    if cf:
+        if isinstance(cf, bool) or not isinstance(cf, int) or not 0 < cf < c.train.frames:
+            raise ConfigError(f"exploration.coarse_frames={cf!r} is not valid: expected a whole number of frames in "
+                              f"[0, train.frames={c.train.frames})")
+        if c.env.actions != "fine":
+            raise ConfigError(f"exploration.coarse_frames={cf!r} is not valid with env.actions={c.env.actions}: expected "
+                              "env.actions=fine (the curriculum holds the fine moves back), or exploration.coarse_frames=0")
     _device(c.device)
     if c.collector.frames_per_batch % c.env.num_envs:
         raise ConfigError(

@@ -51,6 +51,7 @@ class Parts:
     egreedy: object
     collector: object
     agent: A.Agent
+    curriculum: A.CoarseFirst | None = None  # exploration.coarse_frames' mask (collect sets its frames)
     # The weights that did best on the validation starts so far: {"frames", "success_rate",
     # "mean_error_cm", "model"}; None before the first periodic evaluation.
     best: dict | None = None
@@ -67,23 +68,28 @@ def build(cfg, run_dir: Path) -> Parts:
     seed_everything(cfg.seed)
     scene = A.make_scene(cfg.env.scene)
     env = A.make_train_env(cfg, A.make_train_scenes(cfg.env.scene, scene), seed=cfg.seed)
-    actor, qnet = A.make_actor(cfg, env.action_spec)
-    policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec, A.run_scenario(cfg.env).stop_index)
+    curriculum = A.make_curriculum(cfg.exploration, env.action_spec.shape[-1])
+    actor, qnet = A.make_actor(cfg, env.action_spec, curriculum=curriculum)
+    policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec, A.run_scenario(cfg.env).stop_index,
+                                         masked=curriculum is not None)
     collector = A.make_collector(cfg, env, policy)
-    value = A.make_value_network(cfg, qnet, env.action_spec)
+    value = A.make_value_network(cfg, qnet, env.action_spec, curriculum)
     loss, target = A.make_loss(cfg.loss, value)
     optim = A.make_optimizer(cfg.optim, loss)
     frames, states = A.make_frame_store(cfg, run_dir), A.make_state_store(cfg, run_dir)
     buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
     agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states,
                     average=A.make_weight_average(cfg.eval.ema_decay, qnet), multistep=A.make_multistep(cfg.loss))
-    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent)
+    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent, curriculum)
 
 
 def collect(p: Parts, it, frames: int):
-    """The next collector batch. Some policies also act during the warm-up (the first
-    ``collector.init_random_frames``; ``agent.acts_in_warm_up``), with eps forced to 1: their
-    actions are random, a state follows the episodes (see ``agent.make_collector``)."""
+    """The next collector batch (``frames``: collected before it). Some policies also act during
+    the warm-up (the first ``collector.init_random_frames``; ``agent.acts_in_warm_up``), with eps
+    forced to 1: their actions are random, a state follows the episodes (see ``agent.make_collector``).
+    The curriculum's mask follows ``frames``, for this batch and the updates after it."""
+    if p.curriculum is not None:
+        p.curriculum.set_frames(frames)
     if not (A.acts_in_warm_up(p.cfg) and frames < p.cfg.collector.init_random_frames):
         return next(it)
     annealed = p.egreedy.eps.clone()
@@ -228,7 +234,10 @@ def validation_starts(p: Parts, cfg) -> np.ndarray:
 
 def keep_if_best(p: Parts, res: dict, frames: int) -> None:
     """Remember the weights (those evaluated: the moving average with ``eval.ema_decay``) if
-    they beat the best validation result (success, then error)."""
+    they beat the best validation result (success, then error). Not while the curriculum holds
+    the fine moves back: the weights kept are played with every action."""
+    if p.curriculum is not None and not p.curriculum.open:
+        return
     score = (res["success_rate"], -res["mean_error_cm"])
     if p.best is None or score > (p.best["success_rate"], -p.best["mean_error_cm"]):
         p.best = {"frames": frames, "success_rate": res["success_rate"], "mean_error_cm": res["mean_error_cm"],

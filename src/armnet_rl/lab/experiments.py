@@ -165,6 +165,11 @@ SUITES: dict[str, list[Row]] = {
         # The same budget for the rows below 99.9% at 40k (60k for the views).
         Row("fine_sd_n3_80k", "fine_far", "far, fine action set, fixed, sigma-delta, 3-step, 80k frames", SEEDS,
             overrides=("loss.n_steps=3", "train.frames=80000")),
+        # Its seed 2 circled the target within a coarse step (30.5%): the coarse moves first
+        # (exploration.coarse_frames), the fine ones from 10k frames on, while epsilon is still 0.5.
+        Row("fine_sd_n3_80k_coarse10k", "fine_far",
+            "far, fine action set, fixed, sigma-delta, 3-step, 80k frames, coarse moves alone for 10k", SEEDS,
+            overrides=("loss.n_steps=3", "train.frames=80000", "exploration.coarse_frames=10000")),
         Row("photo_ann_80k", "photo_far", "photo scene, far, fixed, ANN, one-step, 80k frames", SEEDS,
             overrides=("model=ann", "train.frames=80000")),
         Row("photo_ann_per80k", "photo_far", "photo scene, far, fixed, ANN, one-step, prioritized replay, 80k frames",
