@@ -37,6 +37,21 @@ def test_grid_counts_are_the_papers(full_scene):
     assert g.min() >= 0 and g[:, 0].max() <= 6797 and g[:, 1].max() <= 5398
 
 
+@pytest.mark.parametrize("px_per_cm", [8.0, 20.0, 40.0])
+def test_the_grid_lies_on_the_panel_at_every_resolution(full_scene, px_per_cm):
+    """The far grid (1 cm apart) is the same 68 x 54 points at any px per cm, each on the panel,
+    also where the panel is a whole number of spacings wide (1360 px at 20 px/cm: once a column
+    half a px outside it, which every move but one inwards ended as leaving the panel)."""
+    from armnet_rl.task import grid_starts
+
+    scene = full_scene.rescaled(px_per_cm)
+    w, h = scene.size_px
+    g = grid_starts(scene, scenario_from("far"))
+    assert g.shape == (3672, 2), (scene.size_px, g.shape)
+    assert g.min() >= 0 and g[:, 0].max() <= w - 1 and g[:, 1].max() <= h - 1
+    assert np.allclose(np.diff(np.unique(g[:, 0])), px_per_cm, atol=1) and np.allclose(np.diff(np.unique(g[:, 1])), px_per_cm, atol=1)
+
+
 def test_grid_start_walks_the_grid_in_order(small_scene):
     env = PanelCenteringEnv("far", scene=small_scene, start="grid")
     seen = [env.reset()[1]["position_px"] for _ in range(len(env.grid_starts) + 2)]

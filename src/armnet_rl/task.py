@@ -197,11 +197,15 @@ def scenario_from(scenario: str | Scenario = "far", **overrides) -> Scenario:
 
 
 def grid_starts(scene: PanelScene, scenario: Scenario) -> np.ndarray:
-    """The evaluation starts ``[N, 2]`` (x, y) in px: a regular grid centred on the panel, row by row."""
+    """The evaluation starts ``[N, 2]`` (x, y) in px: a regular grid centred on the panel, row by row,
+    every point on it (x in [0, w - 1], y in [0, h - 1] px, as ``PanelTask.on_panel``)."""
     w, h = scene.size_px
     if scenario.grid_spacing_cm is not None:
         d = scene.cm_to_px(scenario.grid_spacing_cm)
-        nx, ny = int(math.floor(w / d)) + 1, int(math.floor(h / d)) + 1
+        # The points that fit in the w - 1 px between the first and the last pixel centre. (With
+        # w / d + 1, a panel a whole number of spacings wide got a column half a px outside it,
+        # rounded onto x = w: the photo's 512 px at 8 px per 1 cm, 140 of its 4940 starts.)
+        nx, ny = int(math.floor((w - 1) / d)) + 1, int(math.floor((h - 1) / d)) + 1
         xs = (w - 1 - (nx - 1) * d) / 2 + d * np.arange(nx)
         ys = (h - 1 - (ny - 1) * d) / 2 + d * np.arange(ny)
     else:
