@@ -172,6 +172,10 @@ SUITES: dict[str, list[Row]] = {
             overrides=("loss.n_steps=3", "train.frames=80000", "exploration.coarse_frames=10000")),
         Row("photo_ann_80k", "photo_far", "photo scene, far, fixed, ANN, one-step, 80k frames", SEEDS,
             overrides=("model=ann", "train.frames=80000")),
+        # The photo's sigma-delta row (the paper suite's, 40k: 99.81% of the on-panel grid, 9 loops
+        # near the photo's bottom edge) with the ANN's budget.
+        Row("photo_sd_80k", "photo_far", "photo scene, far, fixed, sigma-delta, one-step, 80k frames", SEEDS,
+            overrides=("train.frames=80000",)),
         Row("photo_ann_per80k", "photo_far", "photo scene, far, fixed, ANN, one-step, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "buffer.alpha=0.6", "train.frames=80000")),
         Row("varying_ann_120k", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames", SEEDS,
