@@ -236,6 +236,11 @@ SUITES: dict[str, list[Row]] = {
         Row("far_ann_80k", "paper_far_ann", "far, fixed, ANN, the paper's game, 80k frames", overrides=_STOP[2:]),
         Row("far_ann_stop", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames", SEEDS,
             overrides=_STOP),
+        # The robot protocol with camera faults and sway (issue #13: <= 1.25x the best reachable):
+        # far_ann_stop's seeds end 1.29x, 1.81x and 1.50x; trained under the camera faults.
+        Row("far_ann_stop_faults", "paper_far_ann",
+            "far, fixed, ANN, stop action, prioritized replay, 80k frames, trained with camera faults", SEEDS,
+            overrides=_STOP + ("env.augment=faults",)),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
     ],
