@@ -146,6 +146,21 @@ def test_the_coarse_first_curriculum_holds_the_fine_moves_back(tmp_path, photo, 
     p.collector.shutdown()
 
 
+def test_validation_starts_lie_on_the_panel(full_scene):
+    """The periodic evaluation's random starts: on the panel, off the grid's whole px; at 20 px/cm
+    seed 4 once drew 2 of 1024 in the last pixel, half a px outside."""
+    from types import SimpleNamespace
+
+    from armnet_rl.training import validation_starts
+
+    scene = full_scene.rescaled(20.0)
+    w, h = scene.size_px
+    for seed in range(5):
+        s = validation_starts(SimpleNamespace(scene=scene), SimpleNamespace(seed=seed, eval=SimpleNamespace(periodic_starts=1024)))
+        assert s.shape == (1024, 2) and s.min() >= 0.5 and s[:, 0].max() <= w - 1 and s[:, 1].max() <= h - 1, seed
+        assert np.all(s % 1 == 0.5)
+
+
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
 # The second also carries the weights' moving average (eval.ema_decay) across the resume.

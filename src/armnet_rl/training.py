@@ -229,7 +229,10 @@ def validation_starts(p: Parts, cfg) -> np.ndarray:
     """
     rng = np.random.default_rng([cfg.seed, 12345])
     w, h = p.scene.size_px
-    return np.floor(rng.uniform((0, 0), (w, h), (cfg.eval.periodic_starts, 2))) + 0.5
+    starts = np.floor(rng.uniform((0, 0), (w, h), (cfg.eval.periodic_starts, 2))) + 0.5
+    # A draw in the last pixel would lie half a px off the panel (x = w - 0.5 > w - 1, see
+    # PanelTask.on_panel): half a px inwards instead. The other draws stay as they were.
+    return np.minimum(starts, np.array([w, h], dtype=np.float64) - 1.5)
 
 
 def keep_if_best(p: Parts, res: dict, frames: int) -> None:
