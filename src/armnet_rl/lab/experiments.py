@@ -180,6 +180,11 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=("model=ann", "buffer.alpha=0.6", "train.frames=80000")),
         Row("varying_ann_120k", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames", SEEDS,
             overrides=("model=ann", "train.frames=120000")),
+        # Each seed of varying_ann_120k leaves a different view behind: the close view's best
+        # selection (a moving average of the weights, 1024 validation starts) on the views.
+        Row("varying_ann_120k_ema", "varying", "views 20-40 cm, fixed, ANN, one-step, 120k frames, "
+            "weights' moving average, 1024 validation starts", SEEDS,
+            overrides=("model=ann", "train.frames=120000", "eval.ema_decay=0.999", "eval.periodic_starts=1024")),
         Row("photo_ann_n1", "photo_far", "photo scene, far, fixed, ANN, one-step", overrides=("model=ann",)),
         Row("photo_ann_n3", "photo_far", "photo scene, far, fixed, ANN, 3-step", overrides=("model=ann", "loss.n_steps=3")),
         Row("varying_ann_n1", "varying", "views 20-40 cm, fixed, ANN, one-step", overrides=("model=ann",)),
