@@ -347,7 +347,7 @@ class StopShareEGreedy(EGreedyModule):
         spec = self.spec[self.action_key]
         spec = spec.clone() if spec.shape == action.shape else spec.expand(action.shape)
         if self.action_mask_key is not None:  # the curriculum's mask, and never the stop
-            spec.update_mask(tensordict.get(self.action_mask_key) & (torch.arange(action.shape[-1]) != self.stop_index))
+            spec.update_mask(tensordict.get(self.action_mask_key) & (torch.arange(action.shape[-1], device=action.device) != self.stop_index))
         move = spec.rand().to(action.device)
         stop_action = torch.zeros_like(action)
         stop_action[..., self.stop_index] = 1
