@@ -10,7 +10,7 @@ Overrides take Hydra's syntax, as train.py does, and apply to the run's saved co
 (``env=``, ``seq=``) sets the keys of its ``conf/`` file, ``key=value`` one key (e.g.
 ``model.threshold=0.25``); see ``armnet_rl/overrides.py``.
 Writes ``eval_<env>_<seq>.json`` into the run dir (``eval_<env>_<seq>_faults.json`` with
-``eval.augment=faults``). Bad input exits with code 2.
+``eval.augment=faults``, ``..._revisits.json`` with ``eval.avoid_revisits=true``). Bad input exits with code 2.
 """
 from __future__ import annotations
 

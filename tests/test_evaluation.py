@@ -11,11 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.data import OneHot
+from torchrl.modules import QValueActor
 
-from armnet_rl.agent import run_scenario
+from armnet_rl.agent import make_scene, run_scenario
 from armnet_rl.envs import PanelCenteringVectorEnv
 from armnet_rl.evaluation import fewest_steps, greedy_episodes
-from armnet_rl.task import grid_starts
+from armnet_rl.task import Revisits, grid_starts, scenario_from
 from armnet_rl.training import build
 from test_training import SMALL, make_cfg
 
@@ -122,3 +126,71 @@ def test_the_eval_bench_reports_each_grid(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "eval", "panels=soft-1"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "panels entry 'soft-1' is not valid" in bad.stderr.strip().splitlines()[-1]
+
+
+def test_revisits_marks_the_moves_back_to_a_visited_point():
+    """Moves in steps from the start (a fine move a quarter of one); the stop always allowed; every
+    action when each move leads back; each env's memory reset on its own."""
+    sc = scenario_from("far", fine_step_cm=1.0, stop_action=True)  # 0-3 moves, 4-7 fine moves, 8 stop
+    r = Revisits(2, sc)
+    r.reset(np.ones(2, bool))
+    assert r.unvisited().all()
+    r.record(np.array([0, 4]))  # env 0: up a step; env 1: up a quarter step
+    free = r.unvisited()
+    assert free[0].tolist() == [True, False, True, True, True, True, True, True, True]  # down: the start
+    assert free[1].tolist() == [True, True, True, True, True, False, True, True, True]  # fine down: the start
+    for _ in range(3):
+        r.record(np.array([2, 4]))  # env 1: three more quarter steps up, a whole step above the start
+    # Env 1's fine down and its down a step both lead back (to 3/4 of a step up, to the start); the
+    # stop stays allowed though it leads nowhere new. Env 0 went left three steps: right leads back.
+    assert r.unvisited()[1].tolist() == [True, False, True, True, True, False, True, True, True]
+    assert r.unvisited()[0].tolist() == [True, True, True, False, True, True, True, True, True]
+    # Boxed in: every move and fine move leads back; then every action is allowed.
+    r3 = Revisits(1, scenario_from("far"))
+    r3.reset(np.ones(1, bool))
+    for a in (0, 3, 1, 1, 2, 2, 0, 0, 3):  # round the start, ending on the point above it: (0, -1)
+        r3.record(np.array([a]))
+    assert r3.unvisited()[0].tolist() == [True, False, False, False]  # only up, (0, -2), is new
+    r3.record(np.array([1]))  # back to the start, all four neighbours visited
+    assert r3.unvisited()[0].all()
+    r.reset(np.array([True, False]))
+    assert r.unvisited()[0].all() and not r.unvisited()[1, 5]
+
+
+class _Reverser(torch.nn.Module):
+    """Q that ranks the reverse of the last move first (up, then down, up, ...: a loop from any start)."""
+
+    def forward(self, move):
+        q = torch.tensor([1.0, 0.9, 0.8, 0.7]).expand(*move.shape, 4).clone()
+        back = torch.tensor([1, 0, 3, 2])[move.clamp(min=0)]
+        q[move >= 0, back[move >= 0]] = 2.0
+        return q
+
+
+@pytest.mark.parametrize("avoid", [False, True])
+def test_avoid_revisits_takes_the_next_best_move_instead_of_a_loop(photo, avoid):
+    """eval.avoid_revisits: the env's "unvisited" mask limits the greedy choice, so a policy that
+    would go up and down for the whole episode goes on upwards instead, never back to a point."""
+    cfg = make_cfg("model=ann", "env.max_steps=6", *SMALL, *photo)
+    scene = make_scene(cfg.env.scene)
+    qnet = TensorDictModule(_Reverser(), in_keys=["move"], out_keys=["action_value"])
+    actor = QValueActor(qnet, in_keys=["move"], spec=OneHot(4), action_space="one_hot")
+    scenario = run_scenario(cfg.env)
+    step = scene.cm_to_px(scenario.step_cm)
+    # Six steps up stay on the panel and away from the target (no episode ends before the limit).
+    starts = np.array([[200.0, 1000.0], [1200.0, 900.0]])
+    assert (np.abs(starts[:, 0] - scene.target_px[0]) > scene.cm_to_px(scenario.success_radius_cm)).all()
+    assert (starts[:, 1] - 6 * step >= 0).all()
+    paths = {i: [tuple(s)] for i, s in enumerate(starts)}
+
+    def on_step(lo, t, out, finished):
+        for i in np.flatnonzero(~finished.numpy()):
+            paths[lo + i].append(tuple(out["next", "position_px"][i].tolist()))
+
+    greedy_episodes(cfg, actor, qnet, scene, starts, 2, on_step, avoid_revisits=avoid)
+    for i, path in paths.items():
+        assert len(path) == 7  # the step limit
+        if avoid:  # straight up, one step a move
+            assert path == [(starts[i][0], starts[i][1] - k * step) for k in range(len(path))]
+        else:
+            assert path[2] == path[0] and path[3] == path[1]

@@ -327,6 +327,11 @@ def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo, capsys)
     assert "centred" in r.stdout and (run / "eval_far_variable.json").is_file()
     ev = json.loads((run / "eval_far_variable.json").read_text())
     assert ev["seq"] == "variable" and ev["n_starts"] == 12
+    with pytest.raises(SystemExit) as exc:  # the policy with a memory of its points: its own file
+        evaluate_main(f"run={run}", "eval.avoid_revisits=true", "eval.starts=12")
+    rev = json.loads((run / "eval_far_fixed_revisits.json").read_text())
+    assert exc.value.code == 0 and rev["avoid_revisits"] is True and rev["n_starts"] == 12
+    assert "avoid_revisits" not in json.loads((run / "eval.json").read_text())
     fails_in_process(lambda: evaluate_main(f"run={tmp_path}"), "not a run directory", capsys)
     with pytest.raises(SystemExit) as exc:
         evaluate_main(f"run={run}", "--help")  # --help anywhere: the usage, nothing evaluated

@@ -165,18 +165,19 @@ def move_px(e: EnvConfig) -> int:
 
 
 def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="random", seed: int | None = None,
-                   augment: str | None = None, view_cm: float | None = None):
+                   augment: str | None = None, view_cm: float | None = None, revisits: bool = False):
     """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`.
 
     ``augment``: camera faults; default the training's ``env.augment``. ``view_cm``: play the
-    scenario at this one view side (evaluation of a varying-distance run)."""
+    scenario at this one view side (evaluation of a varying-distance run). ``revisits``: also
+    write ``"unvisited"`` (``eval.avoid_revisits``)."""
     if isinstance(start, str) and start == "random":
         start = RandomStarts(cfg.env.near_starts, cfg.env.near_start_cm)
     return make_env(
         run_scenario(cfg.env, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
         frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,
         seed=seed, window=learner_window(cfg) if needs_window(cfg) else None, augment=augment or cfg.env.augment,
-        motion=bool(cfg.model.motion_compensation) and cfg.model.kind == "sigma_delta",
+        motion=bool(cfg.model.motion_compensation) and cfg.model.kind == "sigma_delta", revisits=revisits,
     )
 
 

@@ -228,6 +228,11 @@ class EvalConfig:
     # the weights, updated after each optimisation step with this decay (0.999: about the last
     # 1000 steps); 0: the weights themselves. The learner and the acting policy keep the weights.
     ema_decay: float = 0.0
+    # Beyond the paper: every evaluation (periodic, final) plays the greedy policy with a memory of
+    # the points its episode has commanded the camera to, and never moves back to one while another
+    # move leads elsewhere (armnet_rl.task.Revisits): a loop becomes the next-best move. false: the
+    # paper's greedy policy. Training (the exploring policy, the learner) is unchanged.
+    avoid_revisits: bool = False
     batch: int = 1024  # starts evaluated together
     augment: Augment = Augment.none  # camera faults during evaluation: none | faults
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)

@@ -27,7 +27,9 @@ from .errors import ConfigError
 from .scene import PanelScene
 from .task import SEQS, PanelTask, Scenario, build_task
 
-__all__ = ["PanelCenteringEnv", "PanelCenteringVectorEnv", "make_env"]
+__all__ = ["PanelCenteringEnv", "PanelCenteringVectorEnv", "UNVISITED_KEY", "make_env"]
+
+UNVISITED_KEY = "unvisited"  # [*B, n_actions] bool: the actions that lead to a point not visited yet
 
 class _TaskViews:
     """What both Gymnasium envs expose of their :class:`PanelTask`."""
@@ -64,7 +66,9 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     Observation: ``uint8 [C, obs_size, obs_size]``. Actions: 0 up, 1 down, 2 left, 3 right
     (and 4-7 the same by the fine step, when the scenario has one).
-    ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``, ``view_cm``.
+    ``info``: ``distance_cm``, ``position_px`` (x, y), ``success``, ``steps``, ``view_cm``; with
+    ``revisits=True`` also ``unvisited`` (the actions that lead to a point the episode has not
+    visited, :class:`~armnet_rl.task.Revisits`).
     ``reset(options={"start_px": (x, y)})`` starts from a given position.
     """
 
@@ -72,10 +76,10 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
 
     def __init__(self, scenario: str | Scenario = "far", scene: PanelScene | None = None, start: str = "random",
                  obs_size: int = 40, grey: bool = False, render_mode: str | None = None, augment="none",
-                 **scenario_overrides):
+                 revisits: bool = False, **scenario_overrides):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment)
+        self.task = build_task(scenario, scene, 1, start, obs_size, grey, scenario_overrides, augment, revisits)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
         self.action_space = spaces.Discrete(self.task.scenario.n_actions)
@@ -126,13 +130,14 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
 
     def __init__(self, num_envs: int = 8, scenario: str | Scenario = "far", scene: PanelScene | None = None,
                  start: str = "random", obs_size: int = 40, grey: bool = False,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, augment="none", **scenario_overrides):
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.DISABLED, augment="none", revisits: bool = False,
+                 **scenario_overrides):
         modes = {"disabled": AutoresetMode.DISABLED, "same_step": AutoresetMode.SAME_STEP}
         mode = modes.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
         if mode not in modes.values():
             raise ConfigError(f"autoreset_mode must be 'disabled' or 'same_step', got {autoreset_mode!r}")
         self.autoreset_mode = mode
-        self.task = build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment)
+        self.task = build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment, revisits)
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
@@ -193,6 +198,7 @@ def make_env(
     window: int | None = None,
     augment="none",
     motion: bool = False,
+    revisits: bool = False,
     **scenario_overrides,
 ):
     """The TorchRL env for training: ``GymWrapper`` over :class:`PanelCenteringVectorEnv`.
@@ -213,6 +219,9 @@ def make_env(
         window: variable mode only: also keep the last ``window`` frames under ``"frames"``
             ``[window, C, H, W]`` (same padding as the fixed mode), so that a learner can
             re-run the stateful policy from zero on what it saw (see ``armnet_rl.agent``).
+        revisits: also ``"unvisited"`` ``[num_envs, n_actions]`` bool, the actions that lead to
+            a point the episode has not visited (:class:`~armnet_rl.task.Revisits`), for a
+            policy with ``action_mask_key="unvisited"``.
         motion: also stack the moves beside the frames, ``"moves"`` ``[frames]`` (fixed mode) or
             ``[window]`` (variable mode with a window): the move before each frame, for a
             motion-compensated network.
@@ -223,16 +232,18 @@ def make_env(
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
         raise ConfigError(f"frames must be an integer >= 1, got {frames!r}")
     vec = PanelCenteringVectorEnv(num_envs, scenario, scene, start=start, obs_size=obs_size, grey=grey,
-                                  autoreset_mode=AutoresetMode.DISABLED, augment=augment, **scenario_overrides)
+                                  autoreset_mode=AutoresetMode.DISABLED, augment=augment, revisits=revisits,
+                                  **scenario_overrides)
     base = GymWrapper(vec, device=device)
-    base.set_info_dict_reader(default_info_dict_reader(
-        ["distance_cm", "success", "position_px", "view_cm", "move"],
-        spec={"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
-              "move": Unbounded((num_envs,), dtype=torch.int64),
-              "view_cm": Unbounded((num_envs,), dtype=torch.float64),
-              "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
-              "success": Unbounded((num_envs,), dtype=torch.bool)},
-    ))
+    spec = {"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
+            "move": Unbounded((num_envs,), dtype=torch.int64),
+            "view_cm": Unbounded((num_envs,), dtype=torch.float64),
+            "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
+            "success": Unbounded((num_envs,), dtype=torch.bool)}
+    if revisits:
+        spec[UNVISITED_KEY] = Unbounded((num_envs, vec.task.scenario.n_actions), dtype=torch.bool)
+    keys = ["distance_cm", "success", "position_px", "view_cm", "move"] + ([UNVISITED_KEY] if revisits else [])
+    base.set_info_dict_reader(default_info_dict_reader(keys, spec=spec))
     env = TransformedEnv(base)
     if seq == "fixed":
         env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["observation"]))

@@ -17,11 +17,13 @@ from pathlib import Path
 import numpy as np
 import torch
 from matplotlib.figure import Figure
+from torchrl.modules import QValueActor
 
 from .agent import (input_threshold, learner_window, make_learner_qnet, make_scene, make_train_env, needs_window,
                     run_scenario)
 from .allocator import release_free_memory
 from .config import panels
+from .envs import UNVISITED_KEY
 from .task import grid_starts
 from .files import save_figure
 from .scene import PanelScene, builtin_name
@@ -152,7 +154,8 @@ def evaluate(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray | None = No
             steps[idx] = nxt["step_count"].reshape(-1).numpy()[new]
 
     with counter_ctx as counter:
-        greedy_episodes(cfg, actor, qnet, scene, starts, batch, on_step, on_reset, view_cm=view_cm)
+        greedy_episodes(cfg, actor, qnet, scene, starts, batch, on_step, on_reset, view_cm=view_cm,
+                        avoid_revisits=cfg.eval.avoid_revisits)
         activity = counter.summary() if counter is not None else None
     actor.train(was_training)
 
@@ -262,7 +265,7 @@ def evaluate_panels(cfg, actor, qnet, names: list[str], starts: int | None) -> d
 
 
 def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, batch: int, on_step, on_reset=None,
-                    view_cm: float | None = None, augment: str | None = None) -> None:
+                    view_cm: float | None = None, augment: str | None = None, avoid_revisits: bool = False) -> None:
     """One greedy episode of ``actor`` from each start ``[N, 2]`` px, ``batch`` episodes stepped
     together in the run's TorchRL env: the one loop that :func:`evaluate` and the netx check
     (:func:`armnet_rl.export.play_netx_episodes`) play. An episode ends at its env's first done.
@@ -272,13 +275,18 @@ def greedy_episodes(cfg, actor, qnet, scene: PanelScene, starts: np.ndarray, bat
     computed (``"observation"``, ``"action_value"``, the state it carried) and ``out["next"]``
     what the env returned; ``finished`` ``[B]``: the episodes that had ended before this step
     (their rows are auto-reset steps the policy did not act on). ``augment``: the camera faults,
-    default ``eval.augment``.
+    default ``eval.augment``. ``avoid_revisits``: the greedy choice keeps to the actions that lead
+    to a point the episode has not visited (``eval.avoid_revisits``; :class:`armnet_rl.task.Revisits`).
     """
     scenario = run_scenario(cfg.env, view_cm)
+    if avoid_revisits:
+        # The same network; TorchRL's action mask (the env's "unvisited") limits its argmax.
+        actor = QValueActor(qnet, in_keys=list(qnet.in_keys), spec=actor.spec["action"], action_space="one_hot",
+                            action_mask_key=UNVISITED_KEY)
     for lo in range(0, len(starts), batch):
         chunk = starts[lo : lo + batch]
         env = make_train_env(cfg, scene, num_envs=len(chunk), start=chunk, augment=augment or cfg.eval.augment, seed=lo,
-                             view_cm=view_cm)
+                             view_cm=view_cm, revisits=avoid_revisits)
         if hasattr(qnet, "make_tensordict_primer"):
             env.append_transform(qnet.make_tensordict_primer())
         td = env.reset()
@@ -358,6 +366,8 @@ def eval_summary(cfg, res: dict, frames: int) -> dict:
                augment=cfg.env.augment, eval_augment=cfg.eval.augment)
     if cfg.env.scene.panels:
         out["train_panels"] = panels(cfg.env.scene.panels, "env.scene.panels")
+    if cfg.eval.avoid_revisits:
+        out["avoid_revisits"] = True  # not the network's greedy policy alone: see EvalConfig
     return out
 
 

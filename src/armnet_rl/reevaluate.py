@@ -111,5 +111,6 @@ def reevaluate(argv: list[str]) -> dict:
     trained_on = OmegaConf.merge(OmegaConf.structured(Config), payload["config"]).env.scene
     s = cfg.env.scene
     other = "" if (s.seed, s.style) == (trained_on.seed, trained_on.style) else f"_{builtin_name(s.seed, str(s.style))}"
-    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}{other}.json", summary)
+    revisits = "_revisits" if cfg.eval.avoid_revisits else ""
+    write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}{other}{revisits}.json", summary)
     return summary

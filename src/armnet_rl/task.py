@@ -20,8 +20,8 @@ from .camera import Camera
 from .errors import ConfigError
 from .scene import PanelScene, builtin_panel
 
-__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTask", "RandomStarts", "build_task", "grid_starts",
-           "scenario_from"]
+__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTask", "RandomStarts", "Revisits", "build_task",
+           "grid_starts", "scenario_from"]
 
 #: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
 #: (``Scenario.fine_step_cm``) actions 4-7 are the same four directions by the fine step; with a
@@ -247,8 +247,11 @@ class PanelTask:
     """
 
     def __init__(self, scene: PanelScene | list[PanelScene], scenario: Scenario, num_envs: int,
-                 camera: Camera | list[Camera], start="random", faults: CameraFaults = PRESETS["none"]):
+                 camera: Camera | list[Camera], start="random", faults: CameraFaults = PRESETS["none"],
+                 revisits: bool = False):
         """``camera``: the camera, or with ``scenario.views_cm`` one camera per view, in that order.
+        ``revisits``: also track the points each episode visited (:class:`Revisits`); ``info()``
+        then has ``"unvisited"`` ``[N, n_actions]``.
 
         ``scene``: the panel, or several panels of one size and scale (training on several seeds of
         the built-in panel): each episode then draws its panel, and ``camera`` is one list of
@@ -325,6 +328,7 @@ class PanelTask:
         self.gains = np.ones((num_envs, self.camera.channels + 1))
         self.moves = np.full(num_envs, -1)
         self.stopped = np.zeros(num_envs, dtype=bool)  # the last action was the stop (stop_action)
+        self.revisits = Revisits(num_envs, scenario) if revisits else None
 
     # ---------------------------------------------------------------- queries
     @property
@@ -374,7 +378,7 @@ class PanelTask:
             "view_cm": self.views_cm[self.view],
             # The camera's move that led to this frame (0-3 by direction; -1 at a start or after a stop).
             "move": self.moves.copy(),
-        }
+        } | ({} if self.revisits is None else {"unvisited": self.revisits.unvisited()})
 
     # ---------------------------------------------------------------- transitions
     def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -420,6 +424,8 @@ class PanelTask:
         self.steps[mask] = 0
         self.moves[mask] = -1
         self.stopped[mask] = False
+        if self.revisits is not None:
+            self.revisits.reset(mask)
         if self.faults.any:
             self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
 
@@ -439,6 +445,8 @@ class PanelTask:
         length = np.where(stop, 0.0, np.where(actions < 4, 1.0, (self.scenario.fine_step_cm or 0.0) / self.scenario.step_cm))
         self.positions = self.positions + _MOVES[self.moves % 4] * (self.step_px * length)[:, None]
         self.steps += 1
+        if self.revisits is not None:
+            self.revisits.record(actions)
         after = self.distance_px()
         reward = np.where(after < before, 1.0, -1.0) * length
         radius = self.radius_px
@@ -452,7 +460,61 @@ class PanelTask:
         return reward, terminated, truncated
 
 
-def build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment="none") -> PanelTask:
+class Revisits:
+    """The lattice points each episode has commanded the view centre to, and which actions lead
+    back to one (beyond the paper: ``eval.avoid_revisits``).
+
+    A greedy policy that reads only its frame repeats itself: back at a point it has left, it
+    sees what it saw there and makes the same move again, a loop that lasts to the step limit.
+    A controller knows the moves it commanded, so it can tell that a move leads back to where
+    it was and take its next-best action instead. Positions are the sum of the commanded moves
+    in steps from the start (a fine move is ``fine_step / step`` of one), so sway and drift of
+    the arm change nothing. The stop never leads elsewhere and stays allowed.
+
+    Args: ``num_envs``; ``scenario`` (its action set and longest episode).
+    """
+
+    def __init__(self, num_envs: int, scenario: Scenario):
+        self.n_actions = scenario.n_actions
+        fine = (scenario.fine_step_cm or 0.0) / scenario.step_cm
+        moves = [_MOVES[a % 4] * (1.0 if a < 4 else fine) for a in range(min(self.n_actions, 8))]
+        if scenario.stop_action:
+            moves.append(np.zeros(2))
+        self.moves = np.array(moves)  # [n_actions, 2] steps
+        self.is_move = np.arange(self.n_actions) != (scenario.stop_index if scenario.stop_action else -1)
+        # Room for every point of the longest episode; unused rows hold NaN (equal to nothing).
+        self.visited = np.full((num_envs, scenario.longest_episode + 1, 2), np.nan)
+        self.count = np.zeros(num_envs, dtype=np.int64)
+
+    def reset(self, mask: np.ndarray) -> None:
+        """Start new episodes where ``mask`` ``[N]`` is True: only the start visited."""
+        self.visited[mask] = np.nan
+        self.visited[mask, 0] = 0.0
+        self.count[mask] = 1
+
+    def record(self, actions: np.ndarray) -> None:
+        """Every env took its action ``[N]`` (int)."""
+        rows = np.arange(len(actions))
+        here = self.visited[rows, self.count - 1]
+        at = np.minimum(self.count, self.visited.shape[1] - 1)  # past the longest episode: overwrite the last
+        self.visited[rows, at] = here + self.moves[actions]
+        self.count = at + 1
+
+    def unvisited(self) -> np.ndarray:
+        """``[N, n_actions]`` bool: the actions that lead to a point not visited yet, and the stop;
+        every action where no move does (the policy is boxed in: it chooses freely)."""
+        rows = np.arange(len(self.count))
+        nxt = self.visited[rows, self.count - 1][:, None, :] + self.moves[None]  # [N, A, 2]
+        # Moves are sums of a few steps and quarter steps: equal points agree to float rounding.
+        seen = (np.abs(nxt[:, :, None, :] - self.visited[:, None, :, :]) < 1e-6).all(-1).any(-1)  # [N, A]
+        free = ~seen | ~self.is_move
+        boxed = ~(free & self.is_move).any(1)
+        free[boxed] = True
+        return free
+
+
+def build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment="none",
+               revisits: bool = False) -> PanelTask:
     if isinstance(augment, str):
         if augment not in PRESETS:
             raise ConfigError(f"augment must be one of {sorted(PRESETS)} or a CameraFaults, got {augment!r}")
@@ -471,4 +533,4 @@ def build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overri
     cameras = [[Camera(s, v, out_size=obs_size, grey=grey) for v in views] for s in scenes]
     if len(scenes) == 1:
         scenes, cameras = scenes[0], cameras[0]
-    return PanelTask(scenes, scenario, num_envs, cameras, start=start, faults=augment)
+    return PanelTask(scenes, scenario, num_envs, cameras, start=start, faults=augment, revisits=revisits)
