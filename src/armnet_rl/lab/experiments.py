@@ -120,6 +120,14 @@ SUITES: dict[str, list[Row]] = {
             "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds, "
             "1024 validation starts, weights averaged (EMA 0.999)",
             overrides=_STORED_MC + _L1 + ("eval.periodic_starts=1024", "eval.ema_decay=0.999"), seeds=(0, 1, 2)),
+        # The EMA row played with a memory of the points each episode visited (eval.avoid_revisits,
+        # validation and grid alike; the training is the EMA row's): the close view's misses are
+        # loops, a move and its reverse, and the memory turns each into the next-best move.
+        Row("close_robot_mc_stored_l1_ema_revisits", "robot_close",
+            "close, robot mode (stored state), motion-compensated, synops loss 0.25, learnt thresholds, "
+            "1024 validation starts, weights averaged (EMA 0.999), played avoiding revisits",
+            overrides=_STORED_MC + _L1 + ("eval.periodic_starts=1024", "eval.ema_decay=0.999", "eval.avoid_revisits=true"),
+            seeds=(0, 1, 2)),
         # The same recipe with 3-step returns: the close view's misses are loops a move or two
         # from the radius, the last moves whose pay-off a one-step target passes back slowly.
         Row("close_robot_mc_stored_l1_n3", "robot_close",
