@@ -129,32 +129,35 @@ def test_the_eval_bench_reports_each_grid(tmp_path):
 
 
 def test_revisits_marks_the_moves_back_to_a_visited_point():
-    """Moves in steps from the start (a fine move a quarter of one); the stop always allowed; every
-    action when each move leads back; each env's memory reset on its own."""
+    """Moves in steps from the start (a fine move a quarter of one); the start free until the
+    episode first comes back to it; the stop always allowed; every action when each move leads
+    back; each env's memory reset on its own."""
     sc = scenario_from("far", fine_step_cm=1.0, stop_action=True)  # 0-3 moves, 4-7 fine moves, 8 stop
     r = Revisits(2, sc)
     r.reset(np.ones(2, bool))
     assert r.unvisited().all()
     r.record(np.array([0, 4]))  # env 0: up a step; env 1: up a quarter step
-    free = r.unvisited()
-    assert free[0].tolist() == [True, False, True, True, True, True, True, True, True]  # down: the start
-    assert free[1].tolist() == [True, True, True, True, True, False, True, True, True]  # fine down: the start
-    for _ in range(3):
-        r.record(np.array([2, 4]))  # env 1: three more quarter steps up, a whole step above the start
-    # Env 1's fine down and its down a step both lead back (to 3/4 of a step up, to the start); the
-    # stop stays allowed though it leads nowhere new. Env 0 went left three steps: right leads back.
-    assert r.unvisited()[1].tolist() == [True, False, True, True, True, False, True, True, True]
-    assert r.unvisited()[0].tolist() == [True, True, True, False, True, True, True, True, True]
-    # Boxed in: every move and fine move leads back; then every action is allowed.
+    assert r.unvisited().all()  # back to the start is allowed (a start inside the radius must move out and back)
+    r.record(np.array([0, 4]))
+    #                                   up   down   left right  f-up  f-down f-left f-right stop
+    assert r.unvisited()[0].tolist() == [True, False, True, True, True, True, True, True, True]
+    assert r.unvisited()[1].tolist() == [True, True, True, True, True, False, True, True, True]
+    r.record(np.array([1, 5]))  # both back to where they were a move ago
+    assert r.unvisited()[0].tolist() == [False, True, True, True, True, True, True, True, True]  # down: the start, still free
+    r.record(np.array([1, 5]))  # both back at the start: from now on it counts as visited
+    assert r.unvisited()[0].tolist() == [False, True, True, True, True, True, True, True, True]
+    assert r.unvisited()[1].tolist() == [True, True, True, True, False, True, True, True, True]
+    r.record(np.array([1, 7]))  # env 0: a step below the start; env 1: a quarter step right of it
+    assert r.unvisited()[0].tolist() == [False, True, True, True, True, True, True, True, True]
+    assert r.unvisited()[1].tolist() == [True, True, True, True, True, True, False, True, True]
+    # Boxed in: every move leads back; then every action is allowed.
     r3 = Revisits(1, scenario_from("far"))
     r3.reset(np.ones(1, bool))
-    for a in (0, 3, 1, 1, 2, 2, 0, 0, 3):  # round the start, ending on the point above it: (0, -1)
+    for a in (0, 1, 3, 2, 1, 0, 2, 3):  # out to each neighbour and back to the start
         r3.record(np.array([a]))
-    assert r3.unvisited()[0].tolist() == [True, False, False, False]  # only up, (0, -2), is new
-    r3.record(np.array([1]))  # back to the start, all four neighbours visited
     assert r3.unvisited()[0].all()
     r.reset(np.array([True, False]))
-    assert r.unvisited()[0].all() and not r.unvisited()[1, 5]
+    assert r.unvisited()[0].all() and not r.unvisited()[1, 6]
 
 
 class _Reverser(torch.nn.Module):
@@ -170,17 +173,17 @@ class _Reverser(torch.nn.Module):
 @pytest.mark.parametrize("avoid", [False, True])
 def test_avoid_revisits_takes_the_next_best_move_instead_of_a_loop(photo, avoid):
     """eval.avoid_revisits: the env's "unvisited" mask limits the greedy choice, so a policy that
-    would go up and down for the whole episode goes on upwards instead, never back to a point."""
+    would go up and down for the whole episode takes its next-best move instead."""
     cfg = make_cfg("model=ann", "env.max_steps=6", *SMALL, *photo)
     scene = make_scene(cfg.env.scene)
     qnet = TensorDictModule(_Reverser(), in_keys=["move"], out_keys=["action_value"])
     actor = QValueActor(qnet, in_keys=["move"], spec=OneHot(4), action_space="one_hot")
     scenario = run_scenario(cfg.env)
     step = scene.cm_to_px(scenario.step_cm)
-    # Six steps up stay on the panel and away from the target (no episode ends before the limit).
-    starts = np.array([[200.0, 1000.0], [1200.0, 900.0]])
+    # A step up and four down stay on the panel and away from the target (no episode ends before the limit).
+    starts = np.array([[200.0, 500.0], [1200.0, 600.0]])
     assert (np.abs(starts[:, 0] - scene.target_px[0]) > scene.cm_to_px(scenario.success_radius_cm)).all()
-    assert (starts[:, 1] - 6 * step >= 0).all()
+    assert (starts[:, 1] - step >= 0).all() and (starts[:, 1] + 4 * step <= scene.size_px[1] - 1).all()
     paths = {i: [tuple(s)] for i, s in enumerate(starts)}
 
     def on_step(lo, t, out, finished):
@@ -190,7 +193,8 @@ def test_avoid_revisits_takes_the_next_best_move_instead_of_a_loop(photo, avoid)
     greedy_episodes(cfg, actor, qnet, scene, starts, 2, on_step, avoid_revisits=avoid)
     for i, path in paths.items():
         assert len(path) == 7  # the step limit
-        if avoid:  # straight up, one step a move
-            assert path == [(starts[i][0], starts[i][1] - k * step) for k in range(len(path))]
-        else:
-            assert path[2] == path[0] and path[3] == path[1]
+        x, y = starts[i]
+        if avoid:  # up and back to the start (allowed once), then down: back up would revisit
+            assert path == [(x, y + k * step) for k in (0, -1, 0, 1, 2, 3, 4)]
+        else:  # up and down to the step limit
+            assert path == [(x, y + k * step) for k in (0, -1, 0, -1, 0, -1, 0)]

@@ -461,15 +461,20 @@ class PanelTask:
 
 
 class Revisits:
-    """The lattice points each episode has commanded the view centre to, and which actions lead
-    back to one (beyond the paper: ``eval.avoid_revisits``).
+    """The lattice points each episode has moved the view centre to, and which actions lead back
+    to one (beyond the paper: ``eval.avoid_revisits``).
 
     A greedy policy that reads only its frame repeats itself: back at a point it has left, it
     sees what it saw there and makes the same move again, a loop that lasts to the step limit.
     A controller knows the moves it commanded, so it can tell that a move leads back to where
     it was and take its next-best action instead. Positions are the sum of the commanded moves
     in steps from the start (a fine move is ``fine_step / step`` of one), so sway and drift of
-    the arm change nothing. The stop never leads elsewhere and stays allowed.
+    the arm change nothing. The stop leads nowhere new and stays allowed.
+
+    The start is the exception until the episode first comes back to it: a start inside the
+    success radius must still move (the paper's game), and its way to success is a move out and
+    straight back. Any other point an episode has been to lies outside the radius (it did not end
+    there), so coming back to it can never succeed.
 
     Args: ``num_envs``; ``scenario`` (its action set and longest episode).
     """
@@ -482,29 +487,28 @@ class Revisits:
             moves.append(np.zeros(2))
         self.moves = np.array(moves)  # [n_actions, 2] steps
         self.is_move = np.arange(self.n_actions) != (scenario.stop_index if scenario.stop_action else -1)
-        # Room for every point of the longest episode; unused rows hold NaN (equal to nothing).
-        self.visited = np.full((num_envs, scenario.longest_episode + 1, 2), np.nan)
+        self.here = np.zeros((num_envs, 2))  # steps from the start
+        # The points moved to, in order; unused rows hold NaN (equal to nothing).
+        self.visited = np.full((num_envs, scenario.longest_episode, 2), np.nan)
         self.count = np.zeros(num_envs, dtype=np.int64)
 
     def reset(self, mask: np.ndarray) -> None:
-        """Start new episodes where ``mask`` ``[N]`` is True: only the start visited."""
+        """Start new episodes where ``mask`` ``[N]`` is True: at the start, nothing visited."""
+        self.here[mask] = 0.0
         self.visited[mask] = np.nan
-        self.visited[mask, 0] = 0.0
-        self.count[mask] = 1
+        self.count[mask] = 0
 
     def record(self, actions: np.ndarray) -> None:
         """Every env took its action ``[N]`` (int)."""
-        rows = np.arange(len(actions))
-        here = self.visited[rows, self.count - 1]
+        self.here = self.here + self.moves[actions]
         at = np.minimum(self.count, self.visited.shape[1] - 1)  # past the longest episode: overwrite the last
-        self.visited[rows, at] = here + self.moves[actions]
+        self.visited[np.arange(len(actions)), at] = self.here
         self.count = at + 1
 
     def unvisited(self) -> np.ndarray:
         """``[N, n_actions]`` bool: the actions that lead to a point not visited yet, and the stop;
         every action where no move does (the policy is boxed in: it chooses freely)."""
-        rows = np.arange(len(self.count))
-        nxt = self.visited[rows, self.count - 1][:, None, :] + self.moves[None]  # [N, A, 2]
+        nxt = self.here[:, None, :] + self.moves[None]  # [N, A, 2]
         # Moves are sums of a few steps and quarter steps: equal points agree to float rounding.
         seen = (np.abs(nxt[:, :, None, :] - self.visited[:, None, :, :]) < 1e-6).all(-1).any(-1)  # [N, A]
         free = ~seen | ~self.is_move
