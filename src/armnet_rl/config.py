@@ -230,8 +230,9 @@ class EvalConfig:
     ema_decay: float = 0.0
     # Beyond the paper: every evaluation (periodic, final) plays the greedy policy with a memory of
     # the points its episode has commanded the camera to, and never moves back to one while another
-    # move leads elsewhere (armnet_rl.task.Revisits): a loop becomes the next-best move. false: the
-    # paper's greedy policy. Training (the exploring policy, the learner) is unchanged.
+    # move leads elsewhere (the start excepted until the first return; armnet_rl.task.Revisits): a
+    # loop becomes the next-best move. false: the paper's greedy policy. Training (the exploring
+    # policy, the learner) is unchanged; so is the controller, which stops at its first reversal.
     avoid_revisits: bool = False
     batch: int = 1024  # starts evaluated together
     augment: Augment = Augment.none  # camera faults during evaluation: none | faults
