@@ -236,14 +236,13 @@ def make_env(
                                   **scenario_overrides)
     base = GymWrapper(vec, device=device)
     spec = {"distance_cm": Unbounded((num_envs,), dtype=torch.float64),
-            "move": Unbounded((num_envs,), dtype=torch.int64),
-            "view_cm": Unbounded((num_envs,), dtype=torch.float64),
+            "success": Unbounded((num_envs,), dtype=torch.bool),
             "position_px": Unbounded((num_envs, 2), dtype=torch.float64),
-            "success": Unbounded((num_envs,), dtype=torch.bool)}
+            "view_cm": Unbounded((num_envs,), dtype=torch.float64),
+            "move": Unbounded((num_envs,), dtype=torch.int64)}
     if revisits:
         spec[UNVISITED_KEY] = Unbounded((num_envs, vec.task.scenario.n_actions), dtype=torch.bool)
-    keys = ["distance_cm", "success", "position_px", "view_cm", "move"] + ([UNVISITED_KEY] if revisits else [])
-    base.set_info_dict_reader(default_info_dict_reader(keys, spec=spec))
+    base.set_info_dict_reader(default_info_dict_reader(list(spec), spec=spec))
     env = TransformedEnv(base)
     if seq == "fixed":
         env.append_transform(UnsqueezeTransform(dim=-4, in_keys=["observation"], out_keys=["observation"]))
