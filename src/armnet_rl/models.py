@@ -515,7 +515,7 @@ class ArmNet(nn.Module):
         """Synops to rebuild the revealed outputs' sums of ``name`` from the shifted reconstruction
         ``old_ref`` (what it held before this frame's events, which are counted as events)."""
         fan_in = self._fill_fan_in[name].to(old_ref.device)[move.clamp(min=0)]  # [B, H, W]
-        nonzero = (old_ref != 0).sum(1).float()  # [B, H, W]
+        nonzero = torch.ne(old_ref, 0.0, out=torch.empty_like(old_ref)).sum(1)  # [B, H, W]; float mask: see sdnn's count()
         fill = (nonzero * fan_in).flatten(1).sum(1) * moved * self.layers[name].synapse.out_channels
         counter.add(f"{name}_fill", first, synops=fill.unsqueeze(1), synops_exact=fill.unsqueeze(1))
 

@@ -180,7 +180,7 @@ class Delta(nn.Module):
         th = threshold
         th_value = th.detach() if isinstance(th, Tensor) else th
         needs_grad = torch.is_grad_enabled() and (x.requires_grad or (isinstance(th, Tensor) and th.requires_grad))
-        x_hat, sent, d = _encode(x.detach(), ref, reset, th_value, deltas=self.learnable and needs_grad)
+        x_hat, sent = _encode(x.detach(), ref, reset, th_value)
         new_ref = x_hat[:, -1]
         if not needs_grad:
             # Nothing here takes a gradient (a DQN loss's target pass): the events are all.
@@ -190,9 +190,10 @@ class Delta(nn.Module):
         ref = new_ref
         out = sent + (exact - exact.detach())
         if self.learnable:
-            fired = sent != 0
-            # d(d * H(|d| - th)) / d th = -d * dirac(|d| - th); the surrogate replaces the dirac.
-            surrogate = torch.where(fired, -d * self.scale_grad * torch.exp(-(d.abs() - th_value) / self.tau_grad), torch.zeros_like(d))
+            # d(d * H(|d| - th)) / d th = -d * dirac(|d| - th); the surrogate replaces the dirac for
+            # the units that fired, where the event is d. Elsewhere the event is 0 and so is the
+            # term (the clamp keeps its exponential finite there; where d fired it is <= 0 anyway).
+            surrogate = -sent * self.scale_grad * torch.exp(((th_value - sent.abs()) / self.tau_grad).clamp(max=0.0))
             out = out + (th - th.detach()) * surrogate
         return out, {"ref": ref}
 
@@ -217,28 +218,33 @@ class Delta(nn.Module):
         if not isinstance(th, Tensor) and float(th) == 0.0:
             # Nothing is held back: the receiver has the input itself.
             return x, (changes(x, reset) if events else None)
-        x_hat, sent, _ = _encode(x, torch.zeros_like(x[:, 0]), reset, th, events=events)
+        x_hat, sent = _encode(x, torch.zeros_like(x[:, 0]), reset, th, events=events)
         return x_hat, sent
 
 
-def _encode(x: Tensor, ref: Tensor, reset: Tensor | None, th, events: bool = True,
-            deltas: bool = False) -> tuple[Tensor, Tensor | None, Tensor | None]:
+def _encode(x: Tensor, ref: Tensor, reset: Tensor | None, th, events: bool = True) -> tuple[Tensor, Tensor | None]:
     """The delta encoder's loop over the steps of ``x [B, T, ...]`` (no gradient) from the
-    reference ``ref [B, ...]``: the reconstruction after each step ``x_hat [B, T, ...]``, the events
-    sent (if ``events``) and the differences ``x[t] - x_hat[t-1]`` (if ``deltas``)."""
+    reference ``ref [B, ...]``: the reconstruction after each step ``x_hat [B, T, ...]`` and the
+    events sent (if ``events``; zero where nothing is sent).
+
+    The masks are float 0/1, never bool: on the CPU a comparison into a bool tensor and a
+    ``torch.where`` on one are 4-15x slower than the same element-wise pass in float (measured at
+    ``[32, 24, 18, 18]``, README Benchmarks), and this loop is most of a sigma-delta update's
+    element-wise work. ``ref + d * fire`` is ``ref + d`` where it fires and ``ref`` elsewhere, to
+    the bit (grey levels tie at the threshold: the same rounding matters).
+    """
     x_hat = torch.empty_like(x)
-    sent = torch.zeros_like(x) if events else None
-    diffs = torch.empty_like(x) if deltas else None
+    sent = torch.empty_like(x) if events else None
+    fire = torch.empty_like(x[:, 0])
+    keep = None if reset is None else (~reset).to(x.dtype)
     for t in range(x.shape[1]):
-        if reset is not None:
-            ref = ref.masked_fill(_per_step(reset[:, t], ref), 0.0)
-        d = torch.sub(x[:, t], ref, out=diffs[:, t]) if deltas else x[:, t] - ref
-        fire = d.abs() >= th
-        # ref + event (grey levels tie at the threshold: the same rounding matters)
-        ref = torch.where(fire, ref + d, ref, out=x_hat[:, t])
-        if events:
-            torch.where(fire, d, sent[:, t], out=sent[:, t])
-    return x_hat, sent, diffs
+        if keep is not None:
+            ref = ref * _per_step(keep[:, t], ref)
+        d = x[:, t] - ref
+        torch.ge(d.abs(), th, out=fire)
+        event = torch.mul(d, fire, out=sent[:, t]) if events else d.mul_(fire)
+        ref = torch.add(ref, event, out=x_hat[:, t])
+    return x_hat, sent
 
 
 class Sigma(nn.Module):
@@ -416,7 +422,8 @@ class EventCost:
         (``[H, W]`` per position for a conv, a scalar for a dense layer)."""
         self.l1 = self.l1 + (events.abs() * fan_out).sum()
         if self.count_synops:
-            self.synops = self.synops + ((events.detach() != 0) * fan_out).sum()
+            fired = torch.ne(events.detach(), 0.0, out=torch.empty_like(events, dtype=torch.float32))  # float: see count()
+            self.synops = self.synops + (fired * fan_out).sum()
 
     def penalty(self) -> Tensor:
         """``sum(|event| x fan-out)`` per frame over the ANN's MACs per frame (0 if nothing ran)."""
@@ -617,16 +624,17 @@ class _Synapse(Block):
         return int(self._fan_out(in_shape).sum()) * (in_shape[0] if len(in_shape) == 3 else 1)
 
     def count(self, x: Tensor, first: Tensor, counter: ActivityCounter, name: str) -> None:
-        active = x.detach() != 0
+        # 1.0 where an event arrived, as a float mask (a bool one is several times slower to
+        # make and to sum on the CPU); the counts are small integers, exact in float32.
+        active = torch.ne(x.detach(), 0.0, out=torch.empty_like(x, dtype=torch.float32))
         in_shape = tuple(x.shape[2:])
         fan_out = self.fan_out(in_shape, x.device)
         if active.ndim == 5:  # conv: the fan-out depends on the position, not the channel
-            # Summed as floats (a bool sum is 3x slower); the counts are small integers, exact.
-            per_position = active.sum(2, dtype=torch.float32)
+            per_position = active.sum(2)
             events = per_position.flatten(2).sum(-1).to(torch.int64)
             exact = (per_position * fan_out).flatten(2).sum(-1)
         else:
-            events = active.flatten(2).sum(-1)
+            events = active.flatten(2).sum(-1).to(torch.int64)
             exact = events * fan_out.reshape(())
         counter.add(
             name,
