@@ -100,6 +100,45 @@ class _StraightThrough(torch.autograd.Function):
         return grad, None
 
 
+class _EventGradient(torch.autograd.Function):
+    """The events ``sent [B, T, ...]`` in the forward pass, with ``Delta``'s gradients in the backward
+    one (what autograd would build from ``sent + (exact - exact.detach())`` and the threshold's
+    surrogate term, in a few passes instead of a dozen):
+
+    - ``x``: straight-through, the gradient of the exact change ``x[t] - x[t-1]`` (``x[t-1]`` is
+      the detached reference at ``t = 0`` and zero where ``reset``): ``g[t] - g[t+1]``.
+    - ``th`` (a learnt threshold; ``None`` otherwise): ``d(d H(|d| - th)) / d th = -d dirac(|d| - th)``
+      with the surrogate ``scale_grad exp(-(|d| - th) / tau_grad)`` for the dirac, on the units that
+      fired, where the event is ``d``. Elsewhere the event is 0 and so is the term (the clamp
+      keeps its exponential finite there; where ``d`` fired the exponent is <= 0 anyway).
+    """
+
+    @staticmethod
+    def forward(ctx, x, th, sent, reset, th_value, scale_grad, tau_grad):
+        ctx.save_for_backward(sent, reset)
+        ctx.surrogate = (th_value, scale_grad, tau_grad)
+        return sent.view_as(sent)
+
+    @staticmethod
+    def backward(ctx, grad):
+        sent, reset = ctx.saved_tensors
+        grad_x = grad
+        if grad.shape[1] > 1:  # x[t] is also the previous value of step t + 1
+            later = grad[:, 1:] if reset is None else grad[:, 1:].masked_fill(_per_step_mask(reset[:, 1:], grad), 0.0)
+            grad_x = torch.cat([grad[:, :-1] - later, grad[:, -1:]], dim=1)
+        grad_th = None
+        if ctx.needs_input_grad[1]:
+            th_value, scale_grad, tau_grad = ctx.surrogate
+            surrogate = -sent * scale_grad * torch.exp(((th_value - sent.abs()) / tau_grad).clamp(max=0.0))
+            grad_th = (grad * surrogate).sum()
+        return grad_x, grad_th, None, None, None, None, None
+
+
+def _per_step_mask(reset: Tensor, like: Tensor) -> Tensor:
+    """View a ``[B, T]`` mask so that it broadcasts over ``like [B, T, ...]``."""
+    return reset.view(*reset.shape, *([1] * (like.ndim - 2)))
+
+
 def straight_through(x: Tensor, value: Tensor) -> Tensor:
     """``value`` in the forward pass, with the gradient of ``x`` (the identity): what a layer's
     receiver reconstructs from its events, back-propagated as the exact input (slayer's rule)."""
@@ -185,17 +224,8 @@ class Delta(nn.Module):
         if not needs_grad:
             # Nothing here takes a gradient (a DQN loss's target pass): the events are all.
             return sent, {"ref": new_ref}
-        # Straight-through: the events' gradient is that of the exact change x[t] - x[t-1].
-        exact = x - _previous(x, ref, reset)
-        ref = new_ref
-        out = sent + (exact - exact.detach())
-        if self.learnable:
-            # d(d * H(|d| - th)) / d th = -d * dirac(|d| - th); the surrogate replaces the dirac for
-            # the units that fired, where the event is d. Elsewhere the event is 0 and so is the
-            # term (the clamp keeps its exponential finite there; where d fired it is <= 0 anyway).
-            surrogate = -sent * self.scale_grad * torch.exp(((th_value - sent.abs()) / self.tau_grad).clamp(max=0.0))
-            out = out + (th - th.detach()) * surrogate
-        return out, {"ref": ref}
+        grad_th = th if self.learnable else None
+        return _EventGradient.apply(x, grad_th, sent, reset, th_value, self.scale_grad, self.tau_grad), {"ref": new_ref}
 
 
     def reconstruct(self, x: Tensor, reset: Tensor | None = None, threshold: Tensor | float | None = None,
