@@ -85,6 +85,24 @@ def test_the_shift_follows_the_camera_of_the_env():
         td = out["next"].clone()
 
 
+@pytest.mark.parametrize("shift", [1, 2, 4])
+def test_shift_frames_moves_each_sample_by_its_own_move(shift):
+    """A batch of mixed moves: each sample is its own picture shifted by hand, the revealed strip zero."""
+    x = torch.rand(6, 3, 9, 11) + 1.0  # no zeros: a revealed pixel is told from a kept one
+    moves = torch.tensor([NO_MOVE, UP, DOWN, LEFT, RIGHT, UP])
+    out = shift_frames(x, moves, shift)
+    s = shift
+    expected = torch.zeros_like(x)
+    expected[0] = x[0]
+    expected[1, :, s:] = x[1, :, :-s]  # the camera moves up: the picture moves down
+    expected[2, :, :-s] = x[2, :, s:]
+    expected[3, :, :, s:] = x[3, :, :, :-s]
+    expected[4, :, :, :-s] = x[4, :, :, s:]
+    expected[5, :, s:] = x[5, :, :-s]
+    assert torch.equal(out, expected)
+    assert shift_frames(x, torch.full((6,), NO_MOVE), shift) is x
+
+
 def test_without_moves_it_equals_the_plain_sigma_delta_network_with_resets():
     plain = ArmNet("sigma_delta", threshold=0.5)
     mc = ArmNet("sigma_delta", threshold=0.5, motion_compensation=True)

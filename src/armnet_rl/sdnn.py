@@ -480,23 +480,28 @@ def shift_frames(x: Tensor, moves: Tensor, shift: int) -> Tensor:
     """
     if shift == 0 or not bool((moves >= 0).any()):
         return x
-    s = shift
-    out = x.clone()
-    # Per move, only the samples that made it: each sample is copied once, not once per move.
-    for move, dim, step in ((0, -2, s), (1, -2, -s), (2, -1, s), (3, -1, -s)):
-        rows = (moves == move).nonzero().squeeze(1)
-        if rows.numel() == 0:
-            continue
-        src = x.index_select(0, rows)
-        moved = torch.zeros_like(src)
-        size = src.shape[dim]
-        # out[..., i] = x[..., i - step] where that exists; the revealed strip stays zero.
-        if step > 0:
-            moved.narrow(dim, step, size - step).copy_(src.narrow(dim, 0, size - step))
-        else:
-            moved.narrow(dim, 0, size + step).copy_(src.narrow(dim, -step, size + step))
-        out.index_copy_(0, rows, moved)
-    return out
+    B, C, H, W = x.shape
+    # One gather from the zero-padded picture, each sample at its move's offset (a table row per
+    # move): a third faster than copying each move's samples into place.
+    index = _shift_index(H, W, shift, x.device)[moves + 1]  # [B, H * W]
+    padded = F.pad(x, (shift, shift, shift, shift)).flatten(2)
+    return padded.gather(2, index.unsqueeze(1).expand(B, C, H * W)).view(B, C, H, W)
+
+
+_SHIFT_INDEX: dict[tuple, Tensor] = {}
+
+
+def _shift_index(H: int, W: int, s: int, device) -> Tensor:
+    """``[5, H * W]``: for ``NO_MOVE`` and each move 0-3, where in the picture padded by ``s`` px
+    (``[H + 2s, W + 2s]``, flattened) each output pixel comes from."""
+    key = (H, W, s, str(device))
+    if key not in _SHIFT_INDEX:
+        ys, xs = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+        # out[i, j] = x[i - dy, j - dx]: up (0) shows the picture moving down, right (3) moving left.
+        offsets = ((0, 0), (s, 0), (-s, 0), (0, s), (0, -s))
+        _SHIFT_INDEX[key] = torch.stack([((ys - dy + s) * (W + 2 * s) + xs - dx + s).flatten()
+                                         for dy, dx in offsets]).to(device)
+    return _SHIFT_INDEX[key]
 
 
 def revealed_fan_in(in_shape: tuple[int, int], out_shape: tuple[int, int], kernel: int, stride: int, out_shift: int) -> Tensor:
