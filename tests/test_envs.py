@@ -130,9 +130,12 @@ def test_vector_env_is_bit_identical_to_single_envs(small_scene):
         done = tv | uv
         if done.any():
             new = rng.uniform((0, 0), (1360, 1080), (int(done.sum()), 2)).round()
-            vec.reset(options={"reset_mask": done, "start_px": new})
-            for e, s in zip([e for e, d in zip(singles, done) if d], new):
-                e.reset(options={"start_px": s})
+            obs_r, _ = vec.reset(options={"reset_mask": done, "start_px": new})
+            last = [o[0] for o in outs]
+            for i, s in zip(np.flatnonzero(done), new):
+                last[i] = singles[i].reset(options={"start_px": s})[0]
+            # A partial reset renders only the envs it moved; every row is still the env's view.
+            assert np.array_equal(obs_r, np.stack(last))
 
 
 def test_vector_env_same_step_autoreset(small_scene):
@@ -340,6 +343,11 @@ def test_training_on_several_panels_draws_one_per_episode_with_its_own_target_an
     closer = task.distance_px() < before
     assert going.sum() > 40 and closer[going].any() and not closer[going].all()
     np.testing.assert_array_equal(reward[going], np.where(closer[going], 1.0, -1.0))
+    # A partial reset gives every env its own panel's view, the moved ones and the others.
+    mask = np.arange(48) % 3 == 0
+    obs, _ = env.reset(options={"reset_mask": mask})
+    for i in range(48):
+        assert np.array_equal(obs[i], Camera(panels[task.panel[i]], 40.0).observe(task.positions[i : i + 1])[0])
     # Resets draw again: after more episodes every env has met more than one panel.
     seen = [set() for _ in range(48)]
     for _ in range(5):

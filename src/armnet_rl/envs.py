@@ -139,6 +139,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
         self.autoreset_mode = mode
         self.task = build_task(scenario, scene, num_envs, start, obs_size, grey, scenario_overrides, augment, revisits)
         self.num_envs = num_envs
+        self._obs = None  # the last observations returned [N, C, H, W] uint8
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.single_observation_space = spaces.Box(0, 255, self.task.camera.shape, np.uint8)
         self.single_action_space = spaces.Discrete(self.task.scenario.n_actions)
@@ -166,11 +167,21 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
         else:
             starts = self.task.draw_starts(int(mask.sum()), self.np_random)
         self.task.reset(mask, starts, self.np_random)
-        return self.task.observe(self.np_random), self.task.info()
+        if self._obs is not None and not mask.all() and not self.task.faults.any:
+            # A partial reset moves only the masked envs: the others' views are their last ones
+            # (what TorchRL keeps for them anyway). Rendering only the moved ones halves the camera's
+            # work of a grid evaluation, whose 1024 envs end a few at a time.
+            obs = self._obs.copy()
+            obs[mask] = self.task.observe(rows=mask)
+        else:
+            obs = self.task.observe(self.np_random)
+        self._obs = obs
+        return obs, self.task.info()
 
     def step(self, actions):
         reward, terminated, truncated = self.task.step(np.asarray(actions).astype(np.int64).reshape(self.num_envs))
         obs, info = self.task.observe(self.np_random), self.task.info()
+        self._obs = obs
         ended = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             final_obs = np.empty(self.num_envs, dtype=object)
@@ -179,6 +190,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
                 final_obs[i] = obs[i]
             self.task.reset(ended, self.task.draw_starts(int(ended.sum()), self.np_random), self.np_random)
             obs, info = self.task.observe(self.np_random), self.task.info()
+            self._obs = obs
             info.update(final_obs=final_obs, _final_obs=ended, final_info=final_info, _final_info=ended)
         return obs, reward, terminated, truncated, info
 

@@ -353,17 +353,24 @@ class PanelTask:
         w, h = self.scene.size_px
         return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
 
-    def observe(self, rng: np.random.Generator | None = None) -> np.ndarray:
-        """Observations ``[N, C, H, W]`` uint8; with camera faults, ``rng`` draws their noise."""
-        positions = self.positions
+    def observe(self, rng: np.random.Generator | None = None, rows: np.ndarray | None = None) -> np.ndarray:
+        """Observations ``[N, C, H, W]`` uint8; with camera faults, ``rng`` draws their noise.
+
+        ``rows`` (bool ``[N]``, without faults only): the observations of those envs alone,
+        ``[rows.sum(), C, H, W]`` (a partial reset renders only the envs it moved)."""
+        positions, panel, view = self.positions, self.panel, self.view
         if self.faults.any:
+            if rows is not None:
+                raise ValueError("observe(rows=...) needs a camera without faults (their noise is drawn for every env)")
             positions = positions + rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
+        if rows is not None:
+            positions, panel, view = positions[rows], panel[rows], view[rows]
         if len(self.cameras) == 1 and len(self.scenes) == 1:
             obs = self.camera.observe(positions)
         else:
-            obs = np.empty((self.num_envs, *self.camera.shape), np.uint8)
-            for k, v in set(zip(self.panel.tolist(), self.view.tolist())):
-                at = (self.panel == k) & (self.view == v)
+            obs = np.empty((len(positions), *self.camera.shape), np.uint8)
+            for k, v in set(zip(panel.tolist(), view.tolist())):
+                at = (panel == k) & (view == v)
                 obs[at] = self.scene_cameras[k][v].observe(positions[at])
         return apply(obs, self.faults, self.gains, self.moves, rng) if self.faults.any else obs
 
