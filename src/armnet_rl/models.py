@@ -508,7 +508,7 @@ class ArmNet(nn.Module):
             events, out = delta(x.unsqueeze(1), {"ref": ref}, threshold=params.get(name, {}).get("threshold"))
             new[f"{name}_ref"] = out["ref"]
             # What the next layer has reconstructed, with the events' gradient (straight-through).
-            x = out["ref"] + (events[:, 0] - events[:, 0].detach()) if events.requires_grad else out["ref"]
+            x = straight_through(events[:, 0], out["ref"]) if events.requires_grad else out["ref"]
         raise AssertionError("ArmNet ends with its Output layer")
 
     def _count_fill(self, name, old_ref, move, moved, first, counter) -> None:

@@ -232,7 +232,9 @@ def n_step_rows(multistep, rows: TensorDictBase, ids_keys=(FRAME_IDS, STATE_IDS)
 def _zero_rows(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     """``x [R, ...]`` with the rows where ``rows [R]`` is True set to zero, in place (``x`` is a
     gathered copy)."""
-    return x.masked_fill_(rows.view(-1, *[1] * (x.ndim - 1)), 0)
+    # Only the listed rows are written (a broadcast bool mask would pass over every element).
+    index = rows.nonzero().squeeze(1)
+    return x.index_fill_(0, index, 0) if index.numel() else x
 
 
 class StackFrames(Transform):
