@@ -12,6 +12,11 @@ Figures (one JSON object):
                     variable and fixed modes vs the ANN's MACs (``ann_macs_per_decision``), split
                     into first frame and later frames; ``synops`` is Lava-DL's formula,
                     ``synops_exact`` each event times its true fan-out (= MACs when all inputs fire)
+  masks_ms          one element-wise pass over conv1's output at batch 32 (``[32, 24, 19, 19]``),
+                    with a bool mask and with a float 0/1 one: ``ge_bool`` (``a >= t``) vs
+                    ``ge_float`` (``torch.ge(a, t, out=<float>)``), ``where_bool``
+                    (``torch.where(m, a, b)``) vs ``addcmul_float`` (``b + a * m``); why the delta
+                    encoder (``armnet_rl.sdnn._encode``) keeps its masks in float
 
 The weights are random (variance-preserving init, seed 0) unless ``weights=`` loads an ArmNet
 ``state_dict``: the input layer's events depend only on the frames and the threshold, the deeper
@@ -221,4 +226,16 @@ def main(argv: list[str]) -> dict:
     for threshold in thresholds:
         activity[f"threshold_{threshold:g}"] = _activity({"variable": build("sigma_delta", "variable", threshold), "fixed": build("sigma_delta", "fixed", threshold)}, moving)
     out["activity"] = activity
+
+    # ----- bool against float masks, one pass over conv1's output ---------------------------
+    a = torch.rand(32, 24, 19, 19, generator=torch.Generator().manual_seed(1)) - 0.5
+    b, mask_bool = torch.rand_like(a), a.abs() >= 0.25
+    mask_float, out_float = mask_bool.float(), torch.empty_like(a)
+    out["masks_ms"] = {
+        "shape": list(a.shape),
+        "ge_bool": _median_ms(lambda: a >= 0.25, args.repeats),
+        "ge_float": _median_ms(lambda: torch.ge(a, 0.25, out=out_float), args.repeats),
+        "where_bool": _median_ms(lambda: torch.where(mask_bool, a, b), args.repeats),
+        "addcmul_float": _median_ms(lambda: torch.addcmul(b, a, mask_float), args.repeats),
+    }
     return out
