@@ -257,9 +257,9 @@ def _encode(x: Tensor, ref: Tensor, reset: Tensor | None, th, events: bool = Tru
     reference ``ref [B, ...]``: the reconstruction after each step ``x_hat [B, T, ...]`` and the
     events sent (if ``events``; zero where nothing is sent).
 
-    The masks are float 0/1, never bool: on the CPU a comparison into a bool tensor and a
-    ``torch.where`` on one are 4-15x slower than the same element-wise pass in float (measured at
-    ``[32, 24, 18, 18]``, README Benchmarks), and this loop is most of a sigma-delta update's
+    The masks are float 0/1, never bool: on the CPU a comparison into a bool tensor is 3-4x and a
+    ``torch.where`` on one 13-14x slower than the same element-wise pass in float (``python -m
+    armnet_rl.lab.bench model``'s ``masks_ms``), and this loop is most of a sigma-delta update's
     element-wise work. ``ref + d * fire`` is ``ref + d`` where it fires and ``ref`` elsewhere, to
     the bit (grey levels tie at the threshold: the same rounding matters).
     """
