@@ -160,7 +160,7 @@ def _previous(x: Tensor, start: Tensor, reset: Tensor | None) -> Tensor:
     """``x[t-1]`` for every step of ``x [B, T, ...]``: ``start`` at t=0 and 0 where ``reset``."""
     prev = torch.cat([start.unsqueeze(1), x[:, :-1]], dim=1)
     if reset is not None:
-        prev = prev.masked_fill(reset.view(*reset.shape, *([1] * (x.ndim - 2))), 0.0)
+        prev = prev.masked_fill(_per_step_mask(reset, x), 0.0)
     return prev
 
 
@@ -482,7 +482,7 @@ def shift_frames(x: Tensor, moves: Tensor, shift: int) -> Tensor:
         return x
     B, C, H, W = x.shape
     # One gather from the zero-padded picture, each sample at its move's offset (a table row per
-    # move): a third faster than copying each move's samples into place.
+    # move), in place of a copy of each move's samples into place.
     index = _shift_index(H, W, shift, x.device)[moves + 1]  # [B, H * W]
     padded = F.pad(x, (shift, shift, shift, shift)).flatten(2)
     return padded.gather(2, index.unsqueeze(1).expand(B, C, H * W)).view(B, C, H, W)
