@@ -69,7 +69,7 @@ def test_bad_arguments_are_one_line_errors(capsys, argv, message):
 
 def test_a_finished_run_keeps_its_weights_not_its_replay_buffer(tmp_path):
     ck = tmp_path / "checkpoints"
-    for sub in ("buffer-160", "buffer-rows/rows-0-160", "frame-rows/rows-0-200"):
+    for sub in ("buffer-160", "buffer-rows/rows-0-160", "frame-rows/rows-0-200", "state-rows/rows-0-200"):
         (ck / sub).mkdir(parents=True)
     for f in ("last.pt", "best.pt"):
         (ck / f).write_bytes(b"weights")
