@@ -1,9 +1,7 @@
 """The experiments runner: trains what is missing, then writes the table from the runs."""
 from __future__ import annotations
 
-import io
 import json
-from types import SimpleNamespace
 
 import pytest
 from test_training import SMALL
@@ -65,18 +63,6 @@ def test_bad_arguments_are_one_line_errors(capsys, argv, message):
         X.main(argv)
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and message in err and err.count("\n") == 1, err
-
-
-def test_a_finished_run_keeps_its_weights_not_its_replay_buffer(tmp_path):
-    ck = tmp_path / "checkpoints"
-    for sub in ("buffer-160", "buffer-rows/rows-0-160", "frame-rows/rows-0-200", "state-rows/rows-0-200"):
-        (ck / sub).mkdir(parents=True)
-    for f in ("last.pt", "best.pt"):
-        (ck / f).write_bytes(b"weights")
-    (tmp_path / "eval.json").write_text("{}")
-    row = X.Row("r", "paper_far", "a row")
-    assert X._finished(SimpleNamespace(returncode=0), io.StringIO(), row, 0, tmp_path, 0.0) == 0
-    assert sorted(p.name for p in ck.iterdir()) == ["best.pt", "last.pt"]
 
 
 def test_the_held_out_panels_table_has_one_column_per_panel_and_names_the_training_panels():

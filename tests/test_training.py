@@ -194,6 +194,20 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, photo, mod
     lines = [l.split(",") for l in (tmp_path / "cut" / "metrics.csv").read_text().splitlines()]
     times = [float(l[lines[0].index("time_s")]) for l in lines[1:]]
     assert times == sorted(times) and resumed["train_time_s"] >= times[-1] > 0
+    # Once finished, a run keeps its weights, not its replay (buffer, frame ring, state ring), and a
+    # resume of it (a Slurm job requeued after its end) returns its result without training again.
+    for d in ("full", "cut"):
+        assert sorted(p.name for p in (tmp_path / d / "checkpoints").iterdir()) == ["best.pt", "last.pt"], d
+    metrics = (tmp_path / "cut" / "metrics.csv").read_text()
+    assert run_cfg(make_cfg(*overrides, "resume=true"), tmp_path / "cut") == resumed
+    assert (tmp_path / "cut" / "metrics.csv").read_text() == metrics
+
+
+def test_train_keep_replay_keeps_a_finished_runs_replay_checkpoint(tmp_path, photo):
+    run_cfg(make_cfg("model=ann", "seq=fixed", "train.frames=160", *SMALL, *photo, "train.keep_replay=true"), tmp_path)
+    ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+    names = {p.name for p in (tmp_path / "checkpoints").iterdir()}
+    assert {ck["buffer_dir"], "buffer-rows", "frame-rows", "best.pt", "last.pt"} == names
 
 
 def test_the_moving_average_follows_each_update_and_is_what_evaluations_use(tmp_path, photo):

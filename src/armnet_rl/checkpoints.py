@@ -33,7 +33,7 @@ from .errors import RunError
 from .files import atomic_dir, save_torch, write_json
 
 __all__ = ["CHECKPOINT_VERSION", "ROWS_DIR", "RowSegments", "save_checkpoint", "load_checkpoint", "restore",
-           "last_weights"]
+           "last_weights", "drop_replay"]
 
 CHECKPOINT_VERSION = 1
 ROWS_DIR = "buffer-rows"  # under checkpoints/: the replay buffer's row segments
@@ -178,6 +178,14 @@ def save_checkpoint(p, run_dir: Path, frames: int, clock: dict | None = None) ->
     return ckdir / "last.pt"
 
 
+def drop_replay(run_dir: Path) -> None:
+    """Delete a run's replay checkpoint: the buffer's dumps and the row segments of its buffer,
+    frame ring and state ring. The weights (``last.pt``, ``best.pt``) stay."""
+    ck = Path(run_dir) / "checkpoints"
+    for d in [*ck.glob("buffer-*"), ck / FRAME_ROWS_DIR, ck / STATE_ROWS_DIR]:  # buffer-* takes buffer-rows/ too
+        shutil.rmtree(d, ignore_errors=True)
+
+
 def last_weights(payload: dict, averaged: bool = True) -> dict:
     """The weights of a run's last checkpoint: their moving average if the run kept one
     (``eval.ema_decay``, the final evaluation's "last, moving average") and ``averaged``, else
@@ -227,8 +235,8 @@ def restore(p, payload: dict, run_dir: Path) -> int:
             raise RunError("cannot resume: the checkpoint's replay buffer holds each transition's state and next state "
                            "(written before the state ring); start a new run instead")
         if not dump.is_dir():
-            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (python -m armnet_rl.lab.experiments "
-                           "deletes it once a run has finished): an exact resume needs it; start a new run instead")
+            raise RunError(f"the checkpoint's replay buffer {str(dump)!r} is missing (a run deletes it once it has "
+                           "finished, unless train.keep_replay=true): an exact resume needs it; start a new run instead")
         for buffer, _, sub in _buffers(p, run_dir / "checkpoints"):
             buffer.loads(dump / sub)
         p.agent.frames.load_state_dict(payload["frames_state"])

@@ -250,6 +250,9 @@ class TrainConfig:
     frames: int = 40_000  # budget of collected frames (the far view reaches 99% within it)
     checkpoint_every_frames: int = 10_000
     checkpoint_buffer: bool = True  # include the replay buffer, so a resume is exact
+    # Keep the replay buffer's checkpoint once the run has finished (eval.json written). A finished
+    # run does not resume, and the buffer is most of a run's disk (a 100k robot run: 5.5 GB).
+    keep_replay: bool = False
     compile: bool = False  # torch.compile the network
 
 

@@ -4,14 +4,15 @@
 part comes from a factory in :mod:`armnet_rl.agent`, one optimisation is ``Agent.update``.
 
 A run directory holds ``metrics.csv`` (one row per collector batch, :mod:`armnet_rl.metrics`),
-``checkpoints/last.pt`` with the replay buffer beside it (:mod:`armnet_rl.checkpoints`), ``eval.json``
-and ``final_positions.png``; every file is written atomically (:mod:`armnet_rl.files`). ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
+``checkpoints/last.pt`` with the replay buffer beside it (:mod:`armnet_rl.checkpoints`; the buffer is
+deleted once the run has finished, unless ``train.keep_replay``), ``eval.json`` and ``final_positions.png``; every file is written atomically (:mod:`armnet_rl.files`). ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
 ``last.pt`` with the run's saved config; on the CPU it gives the same numbers as an
 uninterrupted run, to the frame.
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import random
 import signal
@@ -27,7 +28,7 @@ from tqdm.contrib.logging import logging_redirect_tqdm
 
 from . import agent as A
 from .camera import Camera
-from .checkpoints import load_checkpoint, restore, save_checkpoint
+from .checkpoints import drop_replay, load_checkpoint, restore, save_checkpoint
 from .config import panels, validate
 from .task import grid_starts
 from .errors import ConfigError, DivergedError
@@ -135,6 +136,13 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         cfg.resume = True
         if (run_dir / ".hydra").is_dir():
             save_yaml(cfg, run_dir / ".hydra" / "config.yaml")
+        if payload["frames"] >= cfg.train.frames and (run_dir / "eval.json").is_file():
+            # A finished run (a Slurm job requeued after its end, say): its result stands.
+            log.info(f"{run_dir} finished at frame {payload['frames']}: its eval.json stands "
+                     f"(python evaluate.py run={run_dir} evaluates it again)")
+            if not cfg.train.keep_replay:
+                drop_replay(run_dir)
+            return json.loads((run_dir / "eval.json").read_text())
     validate(cfg)
     if cfg.model.motion_compensation and A.move_px(cfg.env) % 4:
         raise ConfigError(f"model.motion_compensation=true needs a move of a multiple of 4 px of the {cfg.env.obs_size} px "
@@ -219,7 +227,10 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
         log.warning(f"stopped by {name} at frame {frames}; checkpoint written. Resume with: "
                     f"python train.py resume=true hydra.run.dir={run_dir}")
         return {}
-    return finish(cfg, p, run_dir, frames, time.perf_counter() - t0)
+    summary = finish(cfg, p, run_dir, frames, time.perf_counter() - t0)
+    if not cfg.train.keep_replay:
+        drop_replay(run_dir)  # a finished run does not resume: its replay is gigabytes of nothing
+    return summary
 
 
 def validation_starts(p: Parts, cfg) -> np.ndarray:

@@ -21,7 +21,6 @@ import importlib.metadata
 import json
 import os
 import platform
-import shutil
 import statistics
 import subprocess
 import sys
@@ -31,7 +30,6 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from ..checkpoints import FRAME_ROWS_DIR, STATE_ROWS_DIR
 from ..cli import exit_on_user_error
 from ..errors import ConfigError
 from ..files import copy_file, save_figure, write_text
@@ -328,13 +326,6 @@ def _finished(proc, log, row: Row, seed: int, d: Path, t0: float) -> int:
     log.close()
     rc = proc.returncode
     print(f"  {row.name} seed {seed}: exit {rc} after {time.time() - t0:.0f} s", flush=True)
-    if rc == 0 and (d / "eval.json").is_file():
-        # A finished run needs no replay buffer to resume (its dump, its rows, its frames and, with
-        # seq.learner=stored, its states: 5.5 GB for a 100k robot run): a suite's dumps would fill
-        # the disk. The weights (last.pt, best.pt) stay.
-        ck = d / "checkpoints"
-        for dump in [*ck.glob("buffer-*"), ck / FRAME_ROWS_DIR, ck / STATE_ROWS_DIR]:
-            shutil.rmtree(dump, ignore_errors=True)
     return int(rc != 0)
 
 
