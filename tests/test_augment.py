@@ -1,11 +1,17 @@
 """Camera faults: each augmentation does what it says, and the env applies them when asked."""
 from __future__ import annotations
 
+import re
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from armnet_rl.augment import PRESETS, CameraFaults, apply, draw_gains, motion_blur
+from armnet_rl.config import Config, validate
 from armnet_rl.envs import PanelCenteringVectorEnv
+from armnet_rl.errors import ConfigError
 
 
 def _frames(n=4, seed=0):
@@ -57,3 +63,44 @@ def test_env_with_faults_differs_from_clean_and_keeps_the_dynamics(small_scene):
     with pytest.raises(ValueError, match="augment must be one of"):
         PanelCenteringVectorEnv(2, scene=small_scene, augment="rain")
     assert PRESETS["faults"].any and not PRESETS["none"].any
+
+
+def test_a_share_of_faults_gives_that_share_of_episodes_the_faults_and_the_rest_a_perfect_camera(small_scene):
+    n = 400
+    starts = np.tile([[300.0, 300.0]], (n, 1))
+    half = replace(PRESETS["faults"], share=0.5)
+    clean = PanelCenteringVectorEnv(n, scene=small_scene)
+    faulty = PanelCenteringVectorEnv(n, scene=small_scene, augment=half)
+    oc, _ = clean.reset(seed=0, options={"start_px": starts})
+    of, _ = faulty.reset(seed=0, options={"start_px": starts})
+    chosen = faulty.task.faulty.copy()
+    assert 0.4 < chosen.mean() < 0.6
+    same = (oc == of).all(axis=(1, 2, 3))
+    assert np.array_equal(same, ~chosen)  # a perfect frame exactly where the episode has no faults
+    # The choice holds for the episode, step after step, and the jitter too is the faulty ones' alone.
+    a = np.full(n, 3)
+    c, f = clean.step(a), faulty.step(a)
+    assert np.array_equal((c[0] == f[0]).all(axis=(1, 2, 3)), ~chosen)
+    # share 1 is the preset itself: the same frames, bit for bit.
+    one = PanelCenteringVectorEnv(2, scene=small_scene, augment=replace(PRESETS["faults"], share=1.0))
+    full = PanelCenteringVectorEnv(2, scene=small_scene, augment="faults")
+    assert np.array_equal(one.reset(seed=3, options={"start_px": starts[:2]})[0],
+                          full.reset(seed=3, options={"start_px": starts[:2]})[0])
+    for bad in (0, 1.5, True):
+        with pytest.raises(ConfigError, match=f"camera fault share must be a number in \\(0, 1\\], got {bad!r}"):
+            replace(PRESETS["faults"], share=bad)
+
+
+@pytest.mark.parametrize("augment, share, match", [
+    ("faults", 0.0, "env.augment_share=0.0 is not valid: expected a number in (0, 1]"),
+    ("faults", 1.5, "env.augment_share=1.5 is not valid: expected a number in (0, 1]"),
+    ("none", 0.5, "env.augment_share=0.5 needs env.augment=faults"),
+])
+def test_a_bad_share_of_faults_is_refused_with_its_value(augment, share, match):
+    cfg = OmegaConf.structured(Config)
+    cfg.env.augment, cfg.env.augment_share = augment, share
+    with pytest.raises(ConfigError, match=re.escape(match)):
+        validate(cfg)
+    cfg.env.augment = "faults"
+    cfg.env.augment_share = 0.5
+    validate(cfg)

@@ -60,6 +60,7 @@ from torchrl.modules import EGreedyModule, QValueActor, set_recurrent_mode
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.objectives import DQNLoss, HardUpdate
 
+from .augment import PRESETS
 from .config import EnvConfig, ExplorationConfig, LossConfig, ModelConfig, OptimConfig, SceneConfig, panels, parse_panel
 from .envs import make_env
 from .errors import DivergedError, RunError
@@ -173,10 +174,12 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
     write ``"unvisited"`` (``eval.avoid_revisits``)."""
     if isinstance(start, str) and start == "random":
         start = RandomStarts(cfg.env.near_starts, cfg.env.near_start_cm)
+    if augment is None:  # the training's faults, on env.augment_share of the episodes
+        augment = replace(PRESETS[cfg.env.augment], share=cfg.env.augment_share)
     return make_env(
         run_scenario(cfg.env, view_cm), cfg.seq.mode, num_envs=num_envs or cfg.env.num_envs, scene=scene,
         frames=cfg.seq.frames, start=start, obs_size=cfg.env.obs_size, grey=cfg.env.grey, device=cfg.device,
-        seed=seed, window=learner_window(cfg) if needs_window(cfg) else None, augment=augment or cfg.env.augment,
+        seed=seed, window=learner_window(cfg) if needs_window(cfg) else None, augment=augment,
         motion=bool(cfg.model.motion_compensation) and cfg.model.kind == "sigma_delta", revisits=revisits,
     )
 

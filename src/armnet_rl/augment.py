@@ -30,6 +30,8 @@ class CameraFaults:
         contrast: a contrast factor in ``[1 - c, 1 + c]`` (around the frame mean) once per approach.
         noise: Gaussian noise std in grey levels, every frame.
         position_jitter_cm: std of the view centre's error (cm), every frame.
+        share: the share of approaches (episodes) that have these faults, drawn at each
+            approach's start; the others see a perfect camera. 1: every approach.
     """
 
     blur_px: float = 0.0
@@ -38,8 +40,11 @@ class CameraFaults:
     contrast: float = 0.0
     noise: float = 0.0
     position_jitter_cm: float = 0.0
+    share: float = 1.0
 
     def __post_init__(self):
+        if isinstance(self.share, bool) or not isinstance(self.share, (int, float)) or not 0 < self.share <= 1:
+            raise ConfigError(f"camera fault share must be a number in (0, 1], got {self.share!r}")
         for name, value in self.__dict__.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value) or value < 0:
                 raise ConfigError(f"camera fault {name} must be a number >= 0, got {value!r}")
@@ -49,7 +54,7 @@ class CameraFaults:
 
     @property
     def any(self) -> bool:
-        return any(v > 0 for v in self.__dict__.values())
+        return any(v > 0 for k, v in self.__dict__.items() if k != "share")
 
 
 PRESETS = {

@@ -101,6 +101,8 @@ class EnvConfig:
     near_starts: float = 0.0
     near_start_cm: Optional[float] = None
     augment: Augment = Augment.none  # camera faults in training: none | faults (armnet_rl.augment.PRESETS)
+    # The share of training episodes that have them (drawn per episode; the rest see a perfect camera).
+    augment_share: float = 1.0
     # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
     # quarter step (0.75 cm far) unless success_radius_cm is given
     actions: ActionSet = ActionSet.paper
@@ -379,6 +381,10 @@ def validate(cfg: DictConfig | Config) -> None:
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
     _positive(c.buffer.frame_reserve, "buffer.frame_reserve", allow_zero=True)
+    if isinstance(c.env.augment_share, bool) or not (isinstance(c.env.augment_share, (int, float)) and 0 < c.env.augment_share <= 1):
+        raise ConfigError(f"env.augment_share={c.env.augment_share!r} is not valid: expected a number in (0, 1]")
+    if c.env.augment_share != 1 and c.env.augment == "none":
+        raise ConfigError(f"env.augment_share={c.env.augment_share!r} needs env.augment=faults (a share of no faults)")
     if not (isinstance(c.env.near_starts, (int, float)) and 0 <= c.env.near_starts <= 1):
         raise ConfigError(f"env.near_starts={c.env.near_starts!r} is not valid: expected a number in [0, 1]")
     if c.env.near_start_cm is not None:

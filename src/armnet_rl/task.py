@@ -326,6 +326,7 @@ class PanelTask:
         self.steps = np.zeros(num_envs, dtype=np.int64)
         # Camera faults (training augmentation): per-approach gains, and each env's last move.
         self.gains = np.ones((num_envs, self.camera.channels + 1))
+        self.faulty = np.ones(num_envs, dtype=bool)  # this approach has the faults (faults.share)
         self.moves = np.full(num_envs, -1)
         self.stopped = np.zeros(num_envs, dtype=bool)  # the last action was the stop (stop_action)
         self.revisits = Revisits(num_envs, scenario) if revisits else None
@@ -362,7 +363,8 @@ class PanelTask:
         if self.faults.any:
             if rows is not None:
                 raise ValueError("observe(rows=...) needs a camera without faults (their noise is drawn for every env)")
-            positions = positions + rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
+            jitter = rng.normal(0.0, self.scene.cm_to_px(self.faults.position_jitter_cm), positions.shape)
+            positions = positions + (jitter if self.faults.share == 1 else jitter * self.faulty[:, None])
         if rows is not None:
             positions, panel, view = positions[rows], panel[rows], view[rows]
         if len(self.cameras) == 1 and len(self.scenes) == 1:
@@ -372,7 +374,12 @@ class PanelTask:
             for k, v in set(zip(panel.tolist(), view.tolist())):
                 at = (panel == k) & (view == v)
                 obs[at] = self.scene_cameras[k][v].observe(positions[at])
-        return apply(obs, self.faults, self.gains, self.moves, rng) if self.faults.any else obs
+        if not self.faults.any:
+            return obs
+        faulted = apply(obs, self.faults, self.gains, self.moves, rng)
+        # With faults.share < 1 the approaches without faults keep the perfect camera's frame (the
+        # noise is drawn for every env all the same, so the generator's stream is one).
+        return faulted if self.faults.share == 1 else np.where(self.faulty[:, None, None, None], faulted, obs)
 
     def info(self) -> dict[str, np.ndarray]:
         d = self.distance_px()
@@ -435,6 +442,8 @@ class PanelTask:
             self.revisits.reset(mask)
         if self.faults.any:
             self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
+            if self.faults.share < 1:
+                self.faulty[mask] = rng.random(int(np.sum(mask))) < self.faults.share
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Move every env by its action; returns ``(reward, terminated, truncated)``, each ``[N]``."""

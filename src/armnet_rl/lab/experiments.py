@@ -252,6 +252,10 @@ SUITES: dict[str, list[Row]] = {
         Row("far_ann_stop_faults", "paper_far_ann",
             "far, fixed, ANN, stop action, prioritized replay, 80k frames, trained with camera faults", SEEDS,
             overrides=_STOP + ("env.augment=faults",)),
+        # Trained with faults, its clean grid dropped to 87-97%: the faults on half the episodes.
+        Row("far_ann_stop_faults_half", "paper_far_ann",
+            "far, fixed, ANN, stop action, prioritized replay, 80k frames, camera faults on half the episodes", SEEDS,
+            overrides=_STOP + ("env.augment=faults", "env.augment_share=0.5")),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
     ],
