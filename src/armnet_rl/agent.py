@@ -169,7 +169,8 @@ def make_train_env(cfg, scene: PanelScene, num_envs: int | None = None, start="r
                    augment: str | None = None, view_cm: float | None = None, revisits: bool = False):
     """The batched TorchRL env of the run (``[num_envs]``), as :func:`armnet_rl.envs.make_env`.
 
-    ``augment``: camera faults; default the training's ``env.augment``. ``view_cm``: play the
+    ``augment``: camera faults; default the training's ``env.augment`` on ``env.augment_share``
+    of the episodes. ``view_cm``: play the
     scenario at this one view side (evaluation of a varying-distance run). ``revisits``: also
     write ``"unvisited"`` (``eval.avoid_revisits``)."""
     if isinstance(start, str) and start == "random":
