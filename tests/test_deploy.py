@@ -143,6 +143,12 @@ def test_robot_protocol_and_cli(trained_run, small_scene, capsys):
     report = json.loads((trained_run / "robot_protocol.json").read_text())
     assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
     assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
+    # Another seed of the faults and the sway: its own files, the default's left as they were.
+    assert deploy_main([f"run={trained_run}", "starts=4", "seed=3"]) == 0
+    other = json.loads((trained_run / "robot_protocol_seed3.json").read_text())
+    assert other["seed"] == 3 and other["clean"] == report["clean"] and other["with_faults"] != report["with_faults"]
+    assert json.loads((trained_run / "robot_protocol.json").read_text()) == report
+    assert (trained_run / "robot_protocol_seed3.png").is_file()
     r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 2 and "not a directory" in r.stderr and r.stderr.count("\n") == 1, r.stderr

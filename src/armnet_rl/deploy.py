@@ -320,7 +320,9 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0] [overrides]``:
-    the robot protocol in simulation (``seed``: the camera faults' generator)."""
+    the robot protocol in simulation (``seed``: the generator of the camera faults and the arm's
+    sway), written to ``robot_protocol.json`` and ``.png`` (``robot_protocol_seed<seed>.*`` for
+    another seed than 0)."""
     argv = sys.argv[1:] if argv is None else argv
     own = {"run": None, "starts": 8, "max_steps": 10, "seed": 0}
     if any(a in ("-h", "--help") for a in argv):
@@ -342,15 +344,18 @@ def main(argv: list[str] | None = None) -> int:
         res = run_protocol(controller, scene, starts, faults, seed)
         out["with_faults" if faults else "clean"] = res
     run = Path(args["run"])
-    _plot(scene, starts, out, run / "robot_protocol.png")
+    # Another faults seed writes beside the default's, so that several can be compared.
+    name = "robot_protocol" if seed == 0 else f"robot_protocol_seed{seed}"
+    _plot(scene, starts, out, run / f"{name}.png")
     report = {k: {"mean_final_distance_cm": v["mean_final_distance_cm"], "final_distance_cm": v["final_distance_cm"]}
               for k, v in out.items()}
     report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4,
                   mean_reach_limit_cm=out["clean"]["mean_reach_limit_cm"], reach_limit_cm=out["clean"]["reach_limit_cm"])
-    write_json(run / "robot_protocol.json", report)
+    report["seed"] = seed
+    write_json(run / f"{name}.json", report)
     print(f"clean camera: {report['clean']['mean_final_distance_cm']:.2f} cm, with faults: "
           f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
-          f"(best reachable in {max_steps} steps: {report['mean_reach_limit_cm']:.2f} cm; paper: 3.4 cm); figure: {run / 'robot_protocol.png'}")
+          f"(best reachable in {max_steps} steps: {report['mean_reach_limit_cm']:.2f} cm; paper: 3.4 cm); figure: {run / f'{name}.png'}")
     return 0
 
 
