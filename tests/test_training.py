@@ -161,12 +161,13 @@ def test_validation_starts_lie_on_the_panel(full_scene):
         assert np.all(s % 1 == 0.5)
 
 
+# The first: camera faults on half the episodes, whose choice per episode goes into the checkpoint.
 # The second: the fixed mode's frame ring (armnet_rl.replay) carried across the resume, in files;
 # the third: the stored-state learner's state ring.
 # The second also carries the weights' moving average (eval.ema_decay) across the resume.
 # The fourth: n-step returns, whose transitions waiting for their n-th step go into the checkpoint
 # (with the stored-state learner: their states wait in the state ring).
-@pytest.mark.parametrize("mode", [("seq=variable",), ("seq=fixed", "buffer.storage=memmap", "eval.ema_decay=0.9"),
+@pytest.mark.parametrize("mode", [("seq=variable", "env.augment=faults", "env.augment_share=0.5"), ("seq=fixed", "buffer.storage=memmap", "eval.ema_decay=0.9"),
                                   ("seq=robot", "seq.learner=stored", "model.motion_compensation=true"),
                                   ("seq=robot", "seq.learner=stored", "model.motion_compensation=true", "loss.n_steps=3")],
                          ids=["variable", "fixed-memmap", "stored", "n-step"])

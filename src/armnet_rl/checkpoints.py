@@ -145,7 +145,7 @@ def save_checkpoint(p, run_dir: Path, frames: int, clock: dict | None = None) ->
         "carrier": p.collector._carrier.clone(),
         "task": {"positions": task.positions.copy(), "steps": task.steps.copy(), "grid_cursor": task.grid_cursor,
                  "gains": task.gains.copy(), "moves": task.moves.copy(), "view": task.view.copy(),
-                 "panel": task.panel.copy(),
+                 "panel": task.panel.copy(), "faulty": task.faulty.copy(),
                  "rng": vec.np_random.bit_generator.state},
         "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},
         "buffer_dir": None,
@@ -228,6 +228,7 @@ def restore(p, payload: dict, run_dir: Path) -> int:
     task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
     task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
     task.panel = t.get("panel", task.panel).copy()  # each episode's panel (env.scene.panels)
+    task.faulty = t.get("faulty", task.faulty).copy()  # whether each episode has the faults (env.augment_share)
     vec.np_random.bit_generator.state = t["rng"]
     if payload["buffer_dir"]:
         dump = run_dir / "checkpoints" / payload["buffer_dir"]
