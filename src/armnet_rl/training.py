@@ -4,10 +4,11 @@
 part comes from a factory in :mod:`armnet_rl.agent`, one optimisation is ``Agent.update``.
 
 A run directory holds ``metrics.csv`` (one row per collector batch, :mod:`armnet_rl.metrics`),
-``checkpoints/last.pt`` with the replay buffer beside it (:mod:`armnet_rl.checkpoints`; the buffer is
-deleted once the run has finished, unless ``train.keep_replay``), ``eval.json`` and ``final_positions.png``; every file is written atomically (:mod:`armnet_rl.files`). ``resume=true`` with ``hydra.run.dir=<run dir>`` continues from
-``last.pt`` with the run's saved config; on the CPU it gives the same numbers as an
-uninterrupted run, to the frame.
+``checkpoints/last.pt`` with the replay buffer beside it (:mod:`armnet_rl.checkpoints`; the buffer
+is deleted once the run has finished, unless ``train.keep_replay``), ``eval.json`` and
+``final_positions.png``; every file is written atomically (:mod:`armnet_rl.files`).
+``resume=true`` with ``hydra.run.dir=<run dir>`` continues from ``last.pt`` with the run's saved
+config; on the CPU it gives the same numbers as an uninterrupted run, to the frame.
 """
 from __future__ import annotations
 
