@@ -81,6 +81,22 @@ def test_a_stop_decision_ends_the_approach_without_a_move(small_scene):
     assert len(res["paths"][0]) == 1 and res["final_distance_cm"][0] == pytest.approx(40.0 / small_scene.px_per_cm)
 
 
+def test_the_protocol_reports_each_start_s_moves_and_how_many_were_the_steepest(small_scene):
+    """From (30, 7) cm a policy that always moves left goes closer on all 7 moves, and each of the
+    first 6 is the steepest (the x offset the larger), the 7th not: up from (6, 7) leaves it nearer."""
+    from armnet_rl.models import ArmNet
+
+    cfg = make_cfg("model=ann", "seq=variable")
+    weights = ArmNet("ann", n_actions=4).state_dict()
+    bias = next(k for k in weights if k.endswith("bias") and weights[k].shape == (4,))
+    weights[bias] = torch.tensor([0.0, 0.0, 100.0, 0.0])  # left wins on any frame
+    ctl = ArmController.from_weights(cfg, weights, max_steps=7)
+    start = np.array(small_scene.target_px) + np.array([30.0, 7.0]) * small_scene.px_per_cm
+    res = run_protocol(ctl, small_scene, start[None], faults=False)
+    assert res["moves"] == ["LLLLLLL"] and res["moves_closer"] == 1.0 and res["moves_steepest"] == pytest.approx(6 / 7)
+    assert res["final_distance_cm"][0] == pytest.approx(np.hypot(2.0, 7.0))
+
+
 def test_bgr_frames_are_converted(trained_run):
     rgb = _frames(1)[0]
     a = ArmController(trained_run).preprocess(rgb)
@@ -142,6 +158,7 @@ def test_robot_protocol_and_cli(trained_run, small_scene, capsys):
     assert r.returncode == 0, r.stderr[-2000:]
     report = json.loads((trained_run / "robot_protocol.json").read_text())
     assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
+    assert len(report["clean"]["moves"]) == 4 and all(0 <= report["clean"][k] <= 1 for k in ("moves_closer", "moves_steepest"))
     assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
     # Another seed of the faults and the sway: its own files, the default's left as they were.
     assert deploy_main([f"run={trained_run}", "starts=4", "seed=3"]) == 0

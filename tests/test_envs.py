@@ -273,6 +273,31 @@ def test_stop_action_ends_the_episode_and_succeeds_only_within_the_radius(small_
     assert scenario_from("far", stop_action=True, fine_step_cm=1.0).n_actions == 9
 
 
+def test_detour_cost_charges_each_action_what_it_gives_away_against_the_best_one(small_scene):
+    """env.detour_cost (beyond the paper): from (23, 30) cm both up and left go closer and pay +1
+    in the paper's game; with the cost, up (along the larger offset) keeps its +1 and left pays
+    the cost times how much farther it leaves the view (in 4 cm steps), a move away more still."""
+    def reward(offset, action, **kw):
+        return _env_at(small_scene, offset, **kw).step(action)[1]
+
+    best = np.hypot(23, 26)  # after the move up
+    for cost in (0.0, 1.0, 2.5):
+        assert reward((23.0, 30.0), UP, detour_cost=cost) == pytest.approx(1.0)
+        assert reward((23.0, 30.0), LEFT, detour_cost=cost) == pytest.approx(1.0 - cost * (np.hypot(19, 30) - best) / 4)
+        assert reward((23.0, 30.0), DOWN, detour_cost=cost) == pytest.approx(-1.0 - cost * (np.hypot(23, 34) - best) / 4)
+    # With the stop, staying put is an action: 1 cm from the target it is the best one.
+    STOP = 4
+    assert reward((1.0, 0.0), STOP, stop_action=True, detour_cost=1.0) == pytest.approx(5.0 * (1 - 1 / 3) + 10.0)
+    assert reward((1.0, 0.0), LEFT, stop_action=True, detour_cost=1.0) == pytest.approx(-1.0 - (3.0 - 1.0) / 4)
+    # With the fine set, the fine moves count: the 1 cm move left lands on the target.
+    fine = dict(fine_step_cm=1.0, success_radius_cm=0.75, detour_cost=1.0)
+    assert reward((1.0, 0.0), 4 + LEFT, **fine) == pytest.approx(0.25 + 5.0 + 10.0)  # centred: final reward, bonus
+    assert reward((1.0, 0.0), LEFT, **fine) == pytest.approx(-1.0 - 3.0 / 4)
+    for bad in (-0.5, float("nan"), True):
+        with pytest.raises(ConfigError, match=f"detour_cost must be a number >= 0, got {bad!r}"):
+            scenario_from("far", detour_cost=bad)
+
+
 def test_a_seeded_reset_on_the_grid_is_reproducible(small_scene):
     from gymnasium.utils.env_checker import check_env
 

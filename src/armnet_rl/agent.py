@@ -119,7 +119,8 @@ def make_train_scenes(s: SceneConfig, scene: PanelScene) -> PanelScene | list[Pa
 
 def scenario_overrides(e: EnvConfig) -> dict:
     return dict(step_cm=e.step_cm, success_radius_cm=e.success_radius_cm, max_steps=e.max_steps,
-                final_reward_scale=e.final_reward_scale, success_reward=e.success_reward, stop_action=e.stop_action)
+                final_reward_scale=e.final_reward_scale, success_reward=e.success_reward, stop_action=e.stop_action,
+                detour_cost=e.detour_cost)
 
 
 def run_scenario(e: EnvConfig, view_cm: float | None = None) -> Scenario:

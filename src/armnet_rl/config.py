@@ -110,6 +110,10 @@ class EnvConfig:
     # the policy stops, and succeeds if it stopped within the success radius. false: the paper's
     # game, which ends on entering the radius.
     stop_action: bool = False
+    # Beyond the paper (armnet_rl.task.Scenario.detour_cost): each action's reward minus this times
+    # how much farther from the target it leaves the view than the best action would, in steps.
+    # 0: the paper's +1/-1, under which every shortest path ties.
+    detour_cost: float = 0.0
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 
@@ -408,7 +412,7 @@ def validate(cfg: DictConfig | Config) -> None:
         v = getattr(c.env, name)
         if v is not None:
             _positive(v, f"env.{name}")
-    for name in ("final_reward_scale", "success_reward"):
+    for name in ("final_reward_scale", "success_reward", "detour_cost"):
         if getattr(c.env, name) is not None:
             _positive(getattr(c.env, name), f"env.{name}", allow_zero=True)
     if c.env.scene.px_per_cm is not None:

@@ -293,29 +293,47 @@ def reach_limit_cm(scene: PanelScene, start_px, step_cm: float, max_steps: int,
 
 
 def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarray, faults: bool, seed: int = 0) -> dict:
-    """The robot protocol: from each start, at most ``controller.max_steps`` decisions."""
+    """The robot protocol: from each start, at most ``controller.max_steps`` decisions.
+
+    Besides the final distances (cm) and the best reachable (``reach_limit_cm``): each start's
+    ``moves`` as letters (``U D L R`` coarse, ``u d l r`` fine), the share of all moves that
+    brought the view closer to the target (``moves_closer``) and the share that were the
+    steepest, i.e. no other move from that point would have left it nearer (``moves_steepest``;
+    from far starts a shortest path that spends its first moves on the smaller offset is closer
+    at every move, not steepest, and ends farther after ten). Measured on the commanded moves,
+    before the arm's sway."""
     scenario = run_scenario(controller.cfg.env)
     rng = np.random.default_rng(seed)
-    finals, paths = [], []
+    steps_cm = [scenario.step_cm] + ([scenario.fine_step_cm] if scenario.fine_step_cm is not None else [])
+    finals, paths, moves, closer, steepest = [], [], [], [], []
     for start in starts:
         arm = SimulatedArm(scene, np.asarray(start, dtype=np.float64), rng=rng, **(ARM_ERRORS if faults else {}))
         cam = SimulatedCamera(arm, scenario.view_cm, rng=rng, faults=PRESETS["faults" if faults else "none"])
         cam.new_approach()
         controller.reset()
-        path = [arm.position_px.copy()]
+        path, letters = [arm.position_px.copy()], ""
         while True:
             d = controller.step(cam.read())
             if d.centred:
                 break
+            # Where the commanded move takes the view, against the other moves from the same point.
+            off = (arm.position_px - np.asarray(scene.target_px)) / scene.px_per_cm
+            after = {(k, a): float(np.hypot(*(off + _MOVES[a] * k))) for k in steps_cm for a in range(4)}
+            closer.append(after[d.step_cm, d.direction] < float(np.hypot(*off)))
+            steepest.append(after[d.step_cm, d.direction] <= min(after.values()) + 1e-9)
+            letters += "UDLR"[d.direction] if d.step_cm == scenario.step_cm else "udlr"[d.direction]
             arm.move(d.direction, d.step_cm)
             path.append(arm.position_px.copy())
             if d.done:
                 break
         finals.append(arm.distance_cm())
         paths.append(np.array(path))
+        moves.append(letters)
     limit = [reach_limit_cm(scene, s, scenario.step_cm, controller.max_steps, scenario.fine_step_cm) for s in starts]
     return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths,
-            "mean_reach_limit_cm": float(np.mean(limit)), "reach_limit_cm": limit}
+            "mean_reach_limit_cm": float(np.mean(limit)), "reach_limit_cm": limit,
+            "moves": moves, "moves_closer": float(np.mean(closer)) if closer else None,
+            "moves_steepest": float(np.mean(steepest)) if steepest else None}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -347,8 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     # Another faults seed writes beside the default's, so that several can be compared.
     name = "robot_protocol" if seed == 0 else f"robot_protocol_seed{seed}"
     _plot(scene, starts, out, run / f"{name}.png")
-    report = {k: {"mean_final_distance_cm": v["mean_final_distance_cm"], "final_distance_cm": v["final_distance_cm"]}
-              for k, v in out.items()}
+    keep = ("mean_final_distance_cm", "final_distance_cm", "moves", "moves_closer", "moves_steepest")
+    report = {k: {key: v[key] for key in keep} for k, v in out.items()}
     report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4,
                   mean_reach_limit_cm=out["clean"]["mean_reach_limit_cm"], reach_limit_cm=out["clean"]["reach_limit_cm"])
     report["seed"] = seed

@@ -80,6 +80,16 @@ class Scenario:
             (a gap of about 0.2 in Q), and greedy policies circled just outside the radius:
             the ANN's validation success swung between 23% and 84%; with it, 99.6% of the
             grid (see README, Training).
+        detour_cost: beyond the paper; 0 (the default) is the paper's game. Each action's reward
+            is lowered by ``detour_cost * (d_after - d_best) / step_cm``: how much farther from
+            the target it leaves the view than the best action from the same point would (the
+            four moves, the fine ones with the fine set, staying put with the stop), in steps;
+            0 for the best action, at most 2 per unit of cost. The paper's +1/-1 pays every move
+            that goes closer alike, so all the shortest paths tie, and a policy may spend its
+            first moves on the axis with the smaller offset; a robot with ten steps ends farther
+            from the target then (README, "The robot's ten steps"). With the cost the move that
+            shrinks the distance most (along the larger offset) is worth more: at an offset of
+            (23, 30) cm the move along y by 0.2 x cost more than the one along x.
     """
 
     name: str
@@ -95,6 +105,7 @@ class Scenario:
     views_cm: tuple[float, ...] | None = None
     fine_step_cm: float | None = None
     stop_action: bool = False
+    detour_cost: float = 0.0
 
     @property
     def n_actions(self) -> int:
@@ -132,9 +143,9 @@ class Scenario:
         return max(max(1, round(self.max_steps * self.view_cm / v)) for v in views)
 
     def __post_init__(self) -> None:
-        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale", "success_reward"):
+        for name in ("view_cm", "step_cm", "success_radius_cm", "final_reward_scale", "success_reward", "detour_cost"):
             v = getattr(self, name)
-            low = 0 if name in ("final_reward_scale", "success_reward") else None  # 0 turns the term off
+            low = 0 if name in ("final_reward_scale", "success_reward", "detour_cost") else None  # 0 turns the term off
             bad = isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
             if bad or (v < 0 if low == 0 else v <= 0):
                 bound = ">= 0" if low == 0 else "> 0"
@@ -244,6 +255,8 @@ class PanelTask:
     the final distance): positive inside the success radius, negative and growing with the
     distance outside it, down to ``-final_reward_scale``. A stop (``Scenario.stop_action``) moves
     nothing and earns no move reward, only the final reward (and the success bonus within the radius).
+    Beyond the paper, ``Scenario.detour_cost`` charges each action what it gives away against the
+    best one from the same point.
     """
 
     def __init__(self, scene: PanelScene | list[PanelScene], scenario: Scenario, num_envs: int,
@@ -350,6 +363,19 @@ class PanelTask:
             return np.hypot(self.positions[:, 0] - t[:, 0], self.positions[:, 1] - t[:, 1])
         return np.min([np.hypot(positions[:, 0] - t[0], positions[:, 1] - t[1]) for t in self.targets], axis=0)
 
+    def _best_distance_px(self) -> np.ndarray:
+        """Each env's distance ``[N]`` px to its target after the action that leaves it nearest:
+        one of the four moves (and the fine ones), or staying put where the stop action exists."""
+        s = self.scenario
+        lengths = [1.0] + ([s.fine_step_cm / s.step_cm] if s.fine_step_cm is not None else [])
+        t = self.targets[self.panel]
+        best = self.distance_px() if s.stop_action else np.full(self.num_envs, np.inf)
+        for k in lengths:
+            for move in _MOVES:
+                p = self.positions + move * (self.step_px * k)[:, None]
+                best = np.minimum(best, np.hypot(p[:, 0] - t[:, 0], p[:, 1] - t[:, 1]))
+        return best
+
     def on_panel(self, positions: np.ndarray) -> np.ndarray:
         w, h = self.scene.size_px
         return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
@@ -454,6 +480,8 @@ class PanelTask:
         if (actions < 0).any() or (actions >= n).any():
             raise ConfigError(f"actions must be integers in [0, {n}), got {actions!r}")
         before = self.distance_px()
+        if self.scenario.detour_cost > 0:
+            best = self._best_distance_px()
         stop = actions == self.scenario.stop_index if self.scenario.stop_action else np.zeros(len(actions), bool)
         self.stopped = stop
         self.moves = np.where(stop, -1, actions % 4)  # the direction (motion blur follows it); -1: none
@@ -465,6 +493,8 @@ class PanelTask:
             self.revisits.record(actions)
         after = self.distance_px()
         reward = np.where(after < before, 1.0, -1.0) * length
+        if self.scenario.detour_cost > 0:
+            reward -= self.scenario.detour_cost * (after - best) / self.step_px
         radius = self.radius_px
         inside = after < radius
         success = inside & stop if self.scenario.stop_action else inside
