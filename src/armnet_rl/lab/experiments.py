@@ -236,6 +236,11 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_l1_stop_faults_half", "robot_far",
             "far, robot mode, sparse recipe, stop action, prioritized replay, 80k frames, camera faults on half the episodes",
             SEEDS, overrides=_STORED_MC + _L1 + _STOP + ("env.augment=faults", "env.augment_share=0.5")),
+        # And with the detour cost, which put the ANN's clean protocol at the best reachable.
+        Row("robot_l1_stop_faults_half_detour", "robot_far",
+            "far, robot mode, sparse recipe, stop action, prioritized replay, 80k frames, camera faults on half the episodes, "
+            "detour cost 1", SEEDS,
+            overrides=_STORED_MC + _L1 + _STOP + ("env.augment=faults", "env.augment_share=0.5", "env.detour_cost=1.0")),
         # The close view (issue #16's last target: 99.9% at a tenth on 3 seeds), its 60k frames
         # raised in proportion to the far view's 40k -> 80k (a little more: 100k), with a buffer of
         # 60k, the close rows' before (a state ring of 100k is 7.3 GB: two runs at once would not fit 24 GB).
