@@ -270,6 +270,8 @@ SUITES: dict[str, list[Row]] = {
         Row("far_ann_stop_faults_half_detour", "paper_far_ann",
             "far, fixed, ANN, stop action, prioritized replay, 80k frames, camera faults on half the episodes, detour cost 1",
             SEEDS, overrides=_STOP + ("env.augment=faults", "env.augment_share=0.5", "env.detour_cost=1.0")),
+        Row("far_ann_detour", "paper_far_ann", "far, fixed, ANN, the paper's game, detour cost 1", SEEDS,
+            overrides=("env.detour_cost=1.0",)),
         Row("far_ann_stop_detour", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames, detour cost 1",
             SEEDS, overrides=_STOP + ("env.detour_cost=1.0",)),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
