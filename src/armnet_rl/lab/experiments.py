@@ -274,9 +274,9 @@ SUITES: dict[str, list[Row]] = {
             overrides=("env.detour_cost=1.0",)),
         # The paper suite's ANN rows below 99.9% (the views, the photo), with the cost.
         Row("varying_ann_detour", "varying", "views 20-40 cm drawn per episode, fixed, ANN, the paper's game, detour cost 1",
-            overrides=("model=ann", "env.detour_cost=1.0")),
+            SEEDS, overrides=("model=ann", "env.detour_cost=1.0")),
         Row("photo_far_ann_detour", "photo_far", "photo scene (grace_hopper.jpg), far, fixed, ANN, the paper's game, detour cost 1",
-            overrides=("model=ann", "env.detour_cost=1.0")),
+            SEEDS, overrides=("model=ann", "env.detour_cost=1.0")),
         Row("far_ann_stop_detour", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames, detour cost 1",
             SEEDS, overrides=_STOP + ("env.detour_cost=1.0",)),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
