@@ -272,6 +272,8 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=_STOP + ("env.augment=faults", "env.augment_share=0.5", "env.detour_cost=1.0")),
         Row("far_ann_detour", "paper_far_ann", "far, fixed, ANN, the paper's game, detour cost 1", SEEDS,
             overrides=("env.detour_cost=1.0",)),
+        Row("far_sd_detour", "paper_far", "far, fixed, sigma-delta, the paper's game, detour cost 1", SEEDS,
+            overrides=("env.detour_cost=1.0",)),
         # The paper suite's ANN rows below 99.9% (the views, the photo), with the cost.
         Row("varying_ann_detour", "varying", "views 20-40 cm drawn per episode, fixed, ANN, the paper's game, detour cost 1",
             SEEDS, overrides=("model=ann", "env.detour_cost=1.0")),
