@@ -281,6 +281,14 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=("model=ann", "env.detour_cost=1.0")),
         Row("far_ann_stop_detour", "paper_far_ann", "far, fixed, ANN, stop action, prioritized replay, 80k frames, detour cost 1",
             SEEDS, overrides=_STOP + ("env.detour_cost=1.0",)),
+        # The two #13 rows the cost left short: the sigma-delta far error (1.71-1.76 cm with the
+        # cost alone at 40k; with the stop recipe 1.53 cm at 99.84%, one seed) and the views
+        # (99.78-99.92% at 60k frames, loops), with the stop recipe and twice the budget.
+        Row("far_sd_stop_detour", "paper_far", "far, fixed, sigma-delta, stop action, prioritized replay, 80k frames, detour cost 1",
+            SEEDS, overrides=_STOP + ("env.detour_cost=1.0",)),
+        Row("varying_ann_detour_120k", "varying",
+            "views 20-40 cm drawn per episode, fixed, ANN, the paper's game, detour cost 1, 120k frames",
+            SEEDS, overrides=("model=ann", "env.detour_cost=1.0", "train.frames=120000")),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
     ],
