@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from armnet_rl.agent import make_scene
 from armnet_rl.augment import CameraFaults
 from armnet_rl.errors import ConfigError
 from armnet_rl.deploy import main as deploy_main
@@ -212,3 +213,15 @@ def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
     ctl = ArmController(run)
     assert ctl.qnet.max_len is None and ctl.qnet.motion_compensation
     assert ctl.step(_frames(1)[0]).q_values.shape == (4,)
+
+
+def test_the_shipped_robot_policy_ends_each_clean_protocol_start_on_its_best_point():
+    """pretrained/far_robot (the sparse robot recipe with the stop, faults on half the episodes and
+    the detour cost; README, "The robot's ten steps"): through the event-driven controller and the
+    simulated camera, each of the 8 edge starts ends on the point nearest the target that 10 moves
+    can reach, as the README reports (1.00x the best reachable)."""
+    ctl = ArmController(ROOT / "pretrained" / "far_robot")
+    assert ctl.engine == "events" and ctl.scenario.stop_action and ctl.qnet.max_len is None
+    scene = make_scene(ctl.cfg.env.scene)
+    res = run_protocol(ctl, scene, edge_starts(scene, 8), faults=False)
+    np.testing.assert_allclose(res["final_distance_cm"], res["reach_limit_cm"], atol=1e-6)
