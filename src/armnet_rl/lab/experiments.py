@@ -291,6 +291,14 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=("model=ann", "env.detour_cost=1.0", "train.frames=120000")),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
+        # fine_ann_n3_stop never stopped: a random stop inside the 0.75 cm radius is too rare from
+        # uniform starts. Half the episodes start within 3 cm of the target (1-4 fine moves), where
+        # random stops inside it are common, and the detour cost ranks the moves.
+        Row("fine_ann_n3_stop_near", "fine_far",
+            "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames, "
+            "half the starts within 3 cm, detour cost 1",
+            overrides=("model=ann", "loss.n_steps=3") + _STOP
+            + ("env.near_starts=0.5", "env.near_start_cm=3.0", "env.detour_cost=1.0")),
     ],
 }
 
