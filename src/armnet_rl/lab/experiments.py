@@ -247,6 +247,14 @@ SUITES: dict[str, list[Row]] = {
         Row("close_robot_l1_stop", "robot_close",
             "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k", SEEDS,
             overrides=_STORED_MC + _L1 + _STOP[:2] + ("train.frames=100000", "buffer.capacity=60000")),
+        # close_robot_l1_stop never stopped (0% of the validation starts): exploring episodes end
+        # at a random stop after about 5 steps, the close starts need 17 moves. Half the starts
+        # within three steps of the target, as fine_ann_n3_stop_near, and the detour cost.
+        Row("close_robot_l1_stop_near", "robot_close",
+            "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k, "
+            "half the starts within three steps, detour cost 1",
+            overrides=_STORED_MC + _L1 + _STOP[:2]
+            + ("train.frames=100000", "buffer.capacity=60000", "env.near_starts=0.5", "env.detour_cost=1.0")),
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
         Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
             overrides=_STOP[1:]),
