@@ -305,7 +305,7 @@ SUITES: dict[str, list[Row]] = {
         Row("fine_ann_n3_stop_near", "fine_far",
             "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames, "
             "half the starts within 3 cm, detour cost 1",
-            overrides=("model=ann", "loss.n_steps=3") + _STOP
+            SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP
             + ("env.near_starts=0.5", "env.near_start_cm=3.0", "env.detour_cost=1.0")),
         Row("fine_sd_n3_stop_near", "fine_far",
             "far, fine action set, fixed, sigma-delta, 3-step, stop action, prioritized replay, 80k frames, "
