@@ -252,7 +252,7 @@ SUITES: dict[str, list[Row]] = {
         # within three steps of the target, as fine_ann_n3_stop_near, and the detour cost.
         Row("close_robot_l1_stop_near", "robot_close",
             "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k, "
-            "half the starts within three steps, detour cost 1",
+            "half the starts within three steps, detour cost 1", SEEDS,
             overrides=_STORED_MC + _L1 + _STOP[:2]
             + ("train.frames=100000", "buffer.capacity=60000", "env.near_starts=0.5", "env.detour_cost=1.0")),
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
