@@ -158,6 +158,12 @@ def test_revisits_marks_the_moves_back_to_a_visited_point():
     assert r3.unvisited()[0].all()
     r.reset(np.array([True, False]))
     assert r.unvisited()[0].all() and not r.unvisited()[1, 6]
+    # The paper's four moves with the stop: action 4 is the stop, not a fine move.
+    r5 = Revisits(1, scenario_from("far", stop_action=True))
+    r5.reset(np.ones(1, bool))
+    r5.record(np.array([0]))
+    r5.record(np.array([0]))
+    assert r5.unvisited()[0].tolist() == [True, False, True, True, True]
 
 
 class _Reverser(torch.nn.Module):

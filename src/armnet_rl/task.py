@@ -528,7 +528,8 @@ class Revisits:
     def __init__(self, num_envs: int, scenario: Scenario):
         self.n_actions = scenario.n_actions
         fine = (scenario.fine_step_cm or 0.0) / scenario.step_cm
-        moves = [_MOVES[a % 4] * (1.0 if a < 4 else fine) for a in range(min(self.n_actions, 8))]
+        n_moves = self.n_actions - int(scenario.stop_action)  # 4, or 8 with the fine set
+        moves = [_MOVES[a % 4] * (1.0 if a < 4 else fine) for a in range(n_moves)]
         if scenario.stop_action:
             moves.append(np.zeros(2))
         self.moves = np.array(moves)  # [n_actions, 2] steps
