@@ -527,12 +527,9 @@ class Revisits:
 
     def __init__(self, num_envs: int, scenario: Scenario):
         self.n_actions = scenario.n_actions
-        fine = (scenario.fine_step_cm or 0.0) / scenario.step_cm
-        n_moves = self.n_actions - int(scenario.stop_action)  # 4, or 8 with the fine set
-        moves = [_MOVES[a % 4] * (1.0 if a < 4 else fine) for a in range(n_moves)]
-        if scenario.stop_action:
-            moves.append(np.zeros(2))
-        self.moves = np.array(moves)  # [n_actions, 2] steps
+        # Each action's move in steps, from the scenario's own lengths (a stop moves 0).
+        self.moves = np.array([_MOVES[a % 4] * scenario.action_step_cm(a) / scenario.step_cm
+                               for a in range(self.n_actions)])  # [n_actions, 2]
         self.is_move = np.arange(self.n_actions) != (scenario.stop_index if scenario.stop_action else -1)
         self.here = np.zeros((num_envs, 2))  # steps from the start
         # The points moved to, in order; unused rows hold NaN (equal to nothing).
