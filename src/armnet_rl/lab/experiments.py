@@ -255,6 +255,16 @@ SUITES: dict[str, list[Row]] = {
             "half the starts within three steps, detour cost 1", SEEDS,
             overrides=_STORED_MC + _L1 + _STOP[:2]
             + ("train.frames=100000", "buffer.capacity=60000", "env.near_starts=0.5", "env.detour_cost=1.0")),
+        # Its greedy misses (7 and 4 starts beyond 99.9% on seeds 0 and 1) are loops, and its 256
+        # validation starts cannot tell 99.8% from 100% (one start is 0.4 points): the close view's
+        # moving average of the weights and 1024 validation starts (close_robot_mc_stored_l1_ema's
+        # two, which lifted that recipe from 99.61% to 99.84% on the mean of three seeds) on top.
+        Row("close_robot_l1_stop_near_ema", "robot_close",
+            "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k, "
+            "half the starts within three steps, detour cost 1, EMA 0.999, 1024 validation starts", SEEDS,
+            overrides=_STORED_MC + _L1 + _STOP[:2]
+            + ("train.frames=100000", "buffer.capacity=60000", "env.near_starts=0.5", "env.detour_cost=1.0",
+               "eval.ema_decay=0.999", "eval.periodic_starts=1024")),
         Row("far_ann", "paper_far_ann", "far, fixed, ANN, the paper's game", SEEDS),
         Row("far_ann_per80k", "paper_far_ann", "far, fixed, ANN, the paper's game, prioritized replay, 80k frames",
             overrides=_STOP[1:]),
