@@ -307,6 +307,11 @@ SUITES: dict[str, list[Row]] = {
         Row("varying_ann_detour_120k", "varying",
             "views 20-40 cm drawn per episode, fixed, ANN, the paper's game, detour cost 1, 120k frames",
             SEEDS, overrides=("model=ann", "env.detour_cost=1.0", "train.frames=120000")),
+        # The same recipe for the sigma-delta network, whose paper row centred 99.67% of the
+        # on-panel grid (loops; 100% with the memory of the points visited).
+        Row("varying_sd_detour_120k", "varying",
+            "views 20-40 cm drawn per episode, fixed, sigma-delta, the paper's game, detour cost 1, 120k frames",
+            SEEDS, overrides=("env.detour_cost=1.0", "train.frames=120000")),
         Row("fine_ann_n3_stop", "fine_far", "far, fine action set, fixed, ANN, 3-step, stop action, prioritized replay, 80k frames",
             SEEDS, overrides=("model=ann", "loss.n_steps=3") + _STOP),
         # fine_ann_n3_stop never stopped: a random stop inside the 0.75 cm radius is too rare from
