@@ -298,6 +298,33 @@ def test_detour_cost_charges_each_action_what_it_gives_away_against_the_best_one
             scenario_from("far", detour_cost=bad)
 
 
+def test_move_reward_distance_pays_the_gain_so_an_unseen_gain_is_not_worth_a_move(small_scene):
+    """env.move_reward=distance (beyond the paper) pays a move the distance it gains, in 4 cm steps;
+    the paper's sign pays +1 for any gain. Between two points 2.01 and 1.99 cm from the target
+    (both inside the 3 cm radius), the paper's reward makes a move to the nearer one and a stop
+    there worth more than stopping now (discount 0.95): the near-tie the close view's greedy
+    policies circled on. With the distance, stopping at once is worth more."""
+    def rewards(offset, actions, **kw):
+        env = _env_at(small_scene, offset, **kw)
+        return [env.step(a)[1] for a in actions]
+
+    STOP, gamma = 4, 0.95
+    for kind, move in (("sign", 1.0), ("distance", 0.02 / 4)):
+        here, there = (5.0 * (1 - d / 3.0) + 10.0 for d in (2.01, 1.99))  # the stop's final reward and bonus
+        assert rewards((2.01, 0.0), [LEFT, STOP], stop_action=True, move_reward=kind) == pytest.approx([move, there])
+        assert rewards((2.01, 0.0), [STOP], stop_action=True, move_reward=kind) == pytest.approx([here])
+        assert (move + gamma * there > here) == (kind == "sign")
+    # A whole step straight at the target earns +1 either way, away -1; across, the gain in steps.
+    assert rewards((12.0, 0.0), [LEFT, RIGHT], move_reward="distance") == pytest.approx([1.0, -1.0])
+    assert rewards((12.0, 8.0), [LEFT], move_reward="distance") == pytest.approx([(np.hypot(12, 8) - np.hypot(8, 8)) / 4])
+    # A fine move of 1 cm gains a quarter step at most; the cost composes with it.
+    fine = dict(fine_step_cm=1.0, success_radius_cm=0.75, move_reward="distance")
+    assert rewards((1.0, 0.0), [4 + LEFT], **fine) == pytest.approx([0.25 + 5.0 + 10.0])
+    assert rewards((1.0, 0.0), [LEFT], **fine, detour_cost=1.0) == pytest.approx([-0.5 - 3.0 / 4])
+    with pytest.raises(ConfigError, match=r"move_reward must be one of \['sign', 'distance'\], got 'gain'"):
+        scenario_from("far", move_reward="gain")
+
+
 def test_a_seeded_reset_on_the_grid_is_reproducible(small_scene):
     from gymnasium.utils.env_checker import check_env
 

@@ -120,7 +120,7 @@ def make_train_scenes(s: SceneConfig, scene: PanelScene) -> PanelScene | list[Pa
 def scenario_overrides(e: EnvConfig) -> dict:
     return dict(step_cm=e.step_cm, success_radius_cm=e.success_radius_cm, max_steps=e.max_steps,
                 final_reward_scale=e.final_reward_scale, success_reward=e.success_reward, stop_action=e.stop_action,
-                detour_cost=e.detour_cost)
+                detour_cost=e.detour_cost, move_reward=str(e.move_reward))
 
 
 def run_scenario(e: EnvConfig, view_cm: float | None = None) -> Scenario:

@@ -28,7 +28,7 @@ from .augment import PRESETS
 from .errors import ConfigError
 from .models import DENSE_ACTIVATIONS, KINDS
 from .panel_drawing import STYLES
-from .task import SCENARIOS, SEQS
+from .task import MOVE_REWARDS, SCENARIOS, SEQS
 
 __all__ = ["Choice", "Config", "ConfigError", "panels", "parse_panel", "register", "validate"]
 
@@ -55,6 +55,7 @@ def _choice(name: str, names) -> type[Choice]:
 Scenario = _choice("Scenario", SCENARIOS)
 Augment = _choice("Augment", PRESETS)
 PanelStyle = _choice("PanelStyle", STYLES)
+MoveReward = _choice("MoveReward", MOVE_REWARDS)
 ActionSet = _choice("ActionSet", ("paper", "fine"))  # fine: Scenario.fine_step_cm, set by the factories
 ModelKind = _choice("ModelKind", KINDS)
 DenseActivation = _choice("DenseActivation", DENSE_ACTIVATIONS)
@@ -114,6 +115,10 @@ class EnvConfig:
     # how much farther from the target it leaves the view than the best action would, in steps.
     # 0: the paper's +1/-1, under which every shortest path ties.
     detour_cost: float = 0.0
+    # What a move earns (armnet_rl.task.Scenario.move_reward): sign | distance. sign: the paper's
+    # +1/-1 for a move that goes closer/farther, however little. distance (beyond the paper): the
+    # distance gained, in steps, so that a gain the camera cannot resolve earns as little as it is.
+    move_reward: MoveReward = MoveReward.sign
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 

@@ -20,7 +20,7 @@ from .camera import Camera
 from .errors import ConfigError
 from .scene import PanelScene, builtin_panel
 
-__all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTask", "RandomStarts", "Revisits", "build_task",
+__all__ = ["ACTIONS", "FINE_ACTIONS", "MOVE_REWARDS", "SCENARIOS", "SEQS", "Scenario", "PanelTask", "RandomStarts", "Revisits", "build_task",
            "grid_starts", "scenario_from"]
 
 #: Action index -> name; moves are in image coordinates (y grows downwards). With a fine step
@@ -29,6 +29,8 @@ __all__ = ["ACTIONS", "FINE_ACTIONS", "SCENARIOS", "SEQS", "Scenario", "PanelTas
 ACTIONS = ("up", "down", "left", "right")
 FINE_ACTIONS = ACTIONS + ("fine up", "fine down", "fine left", "fine right")
 _MOVES = np.array([[0.0, -1.0], [0.0, 1.0], [-1.0, 0.0], [1.0, 0.0]])
+#: What a move earns (``Scenario.move_reward``): the paper's sign of the gain, or the gain itself.
+MOVE_REWARDS = ("sign", "distance")
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,16 @@ class Scenario:
             from the target then (README, "The robot's ten steps"). With the cost the move that
             shrinks the distance most (along the larger offset) is worth more: at an offset of
             (23, 30) cm the move along y by 0.2 x cost more than the one along x.
+        move_reward: what a move earns (``MOVE_REWARDS``). ``"sign"`` (the paper's): +1 if it
+            leaves the view closer to the target, -1 otherwise (times its length over
+            ``step_cm``), however small the gain. ``"distance"`` (beyond the paper): the distance
+            gained, in steps (``(d_before - d_after) / step_cm``): +1 for a whole step straight
+            at the target as before, but a move between two points nearly as far from the target
+            earns nearly nothing. With the stop, the paper's sign makes such a move worth more
+            than stopping (+1 now and the stop one step later, against the stop now) when it
+            gains even 0.01 cm, which the camera cannot see (0.02 px at the close view's 0.5
+            cm/px): the greedy policy then circles between the two for its whole episode
+            (README, "A stop action").
     """
 
     name: str
@@ -106,6 +118,7 @@ class Scenario:
     fine_step_cm: float | None = None
     stop_action: bool = False
     detour_cost: float = 0.0
+    move_reward: str = "sign"
 
     @property
     def n_actions(self) -> int:
@@ -167,6 +180,9 @@ class Scenario:
             object.__setattr__(self, "views_cm", tuple(float(v) for v in views))
         if not isinstance(self.stop_action, bool):
             raise ConfigError(f"scenario {self.name!r}: stop_action must be true or false, got {self.stop_action!r}")
+        if self.move_reward not in MOVE_REWARDS:
+            raise ConfigError(f"scenario {self.name!r}: move_reward must be one of {list(MOVE_REWARDS)}, "
+                              f"got {self.move_reward!r}")
         if self.grid_shape is not None and (len(self.grid_shape) != 2 or min(self.grid_shape) < 1):
             raise ConfigError(f"scenario {self.name!r}: grid_shape must be two integers >= 1, got {self.grid_shape!r}")
 
@@ -255,7 +271,8 @@ class PanelTask:
     the final distance): positive inside the success radius, negative and growing with the
     distance outside it, down to ``-final_reward_scale``. A stop (``Scenario.stop_action``) moves
     nothing and earns no move reward, only the final reward (and the success bonus within the radius).
-    Beyond the paper, ``Scenario.detour_cost`` charges each action what it gives away against the
+    Beyond the paper, ``Scenario.move_reward="distance"`` pays a move the distance it gains
+    instead (in steps), and ``Scenario.detour_cost`` charges each action what it gives away against the
     best one from the same point.
     """
 
@@ -492,7 +509,10 @@ class PanelTask:
         if self.revisits is not None:
             self.revisits.record(actions)
         after = self.distance_px()
-        reward = np.where(after < before, 1.0, -1.0) * length
+        if self.scenario.move_reward == "sign":
+            reward = np.where(after < before, 1.0, -1.0) * length
+        else:  # "distance": the gain in steps; a stop gains nothing
+            reward = (before - after) / self.step_px
         if self.scenario.detour_cost > 0:
             reward -= self.scenario.detour_cost * (after - best) / self.step_px
         radius = self.radius_px
