@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from armnet_rl.cli import exit_on_user_error
-from armnet_rl.lab.diagnose import FAILURE_KINDS, failure_kind, main as diagnose_main
+from armnet_rl.lab.diagnose import FAILURE_KINDS, failure_kind, loop_spread_cm, main as diagnose_main
 from conftest import fails_in_process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,6 +21,15 @@ def test_failure_kinds_tell_a_loop_from_wandering_and_leaving_the_panel():
     assert failure_kind(loop, steps=3, max_steps=3) == "loop"
     assert failure_kind(wander, steps=3, max_steps=3) == "wander"
     assert failure_kind(wander, steps=2, max_steps=3) == "left_panel"  # ended before the limit, not centred
+
+
+def test_loop_spread_is_how_much_nearer_the_target_the_loops_nearest_point_is():
+    """Far in, then circling between two points 1.01 and 0.99 cm from the target (100 px/cm): the
+    spread counts the cycle it ends in (0.02 cm), not the approach before it."""
+    target = (0.0, 0.0)
+    path = np.array([[900, 0], [500, 0], [101, 0]] + [[-99, 0], [101, 0]] * 10 + [NAN], float)
+    assert loop_spread_cm(path, steps=22, target_px=target, px_per_cm=100.0) == pytest.approx(0.02)
+    assert loop_spread_cm(path, steps=22, target_px=target, px_per_cm=100.0, last=21) == pytest.approx(5.0 - 0.99)
 
 
 def test_diagnosis_of_a_shipped_policy(tmp_path):

@@ -13,7 +13,8 @@ Q-values, and writes into the run directory (or ``out=DIR``):
   share of starts whose first move brings the view centre closer to the target
   (``first_move_closer``), and every failing start: start and end (px), error (cm), steps, the
   Q margin of its first decision (best minus second-best Q) and why it failed (:func:`failure_kind`),
-  with the count of each kind.
+  with the count of each kind; for a loop also ``loop_spread_cm`` (:func:`loop_spread_cm`): how
+  much nearer the target the nearest point it circles through is than the farthest.
 - ``diagnosis.png``: the panel with the failing episodes' paths (``max_paths`` of them) over the
   start grid coloured by outcome, and the grid coloured by the excess moves of each centred start.
 
@@ -40,7 +41,7 @@ from ..overrides import help_text, split_args
 from ..reevaluate import load_run, trained_weights
 from ..task import grid_starts
 
-__all__ = ["FAILURE_KINDS", "diagnose", "failure_kind", "main"]
+__all__ = ["FAILURE_KINDS", "diagnose", "failure_kind", "loop_spread_cm", "main"]
 
 FAILURE_KINDS = ("loop", "wander", "left_panel")
 OWN = {"run": None, "max_paths": "30", "out": None}
@@ -53,6 +54,16 @@ def failure_kind(path_px: np.ndarray, steps: int, max_steps: int) -> str:
         return "left_panel"
     visited = np.round(path_px[: steps + 1], 3)
     return "loop" if len(np.unique(visited, axis=0)) < len(visited) else "wander"
+
+
+def loop_spread_cm(path_px: np.ndarray, steps: int, target_px, px_per_cm: float, last: int = 12) -> float:
+    """The spread of a looping episode's distances to the target over the points of its last
+    ``last`` moves (the cycle it ends in; ``path_px`` as :func:`failure_kind`'s): the farthest
+    minus the nearest, in cm. Near 0: it circles between points about as far from the target, which
+    its camera may not tell apart (0.01 cm is 0.02 px of the close view)."""
+    points = path_px[max(0, steps - last): steps + 1]
+    d = np.linalg.norm(points - np.asarray(target_px, dtype=np.float64), axis=1) / px_per_cm
+    return float(d.max() - d.min())
 
 
 def diagnose(argv: list[str]) -> dict:
@@ -86,9 +97,12 @@ def diagnose(argv: list[str]) -> dict:
     margin = top2[:, 1] - top2[:, 0]
     failing = []
     for i in np.flatnonzero(~success):
+        kind = failure_kind(path[i], int(steps[i]), int(limits[i]))
         failing.append({"start_px": per["start_px"][i].tolist(), "final_px": per["final_px"][i].tolist(),
                         "error_cm": float(per["error_cm"][i]), "steps": int(steps[i]),
-                        "first_q_margin": float(margin[i]), "kind": failure_kind(path[i], int(steps[i]), int(limits[i]))})
+                        "first_q_margin": float(margin[i]), "kind": kind,
+                        "loop_spread_cm": loop_spread_cm(path[i], int(steps[i]), target, scene.px_per_cm)
+                        if kind == "loop" else None})
     kinds = {k: sum(f["kind"] == k for f in failing) for k in FAILURE_KINDS}
     out = {
         "run": str(run), "model": cfg.model.kind, "seq": cfg.seq.mode, "env": cfg.env.scenario,
