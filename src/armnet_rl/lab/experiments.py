@@ -265,9 +265,9 @@ SUITES: dict[str, list[Row]] = {
             overrides=_STORED_MC + _L1 + _STOP[:2]
             + ("train.frames=100000", "buffer.capacity=60000", "env.near_starts=0.5", "env.detour_cost=1.0",
                "eval.ema_decay=0.999", "eval.periodic_starts=1024")),
-        # Every greedy miss of the two rows above (seeds 0-2, EMA or not) but one is a loop between
-        # two points next to the target, inside the radius, that are within 0.01-0.06 cm as far from
-        # it: the paper's +1 for any gain makes the move to the nearer one and a stop there worth
+        # 25 of the 26 greedy misses of the two rows above (seed 1 without EMA, seeds 0-2 with) are
+        # loops inside the radius between points whose distances to the target differ by 0.00-0.10 cm
+        # (lab.diagnose's loop_spread_cm): the paper's +1 for any gain makes the move to the nearer one and a stop there worth
         # more than a stop now, and 0.01 cm is 0.02 px of the close view. The move paid the
         # distance it gains instead (env.move_reward=distance), the row otherwise as close_robot_l1_stop_near.
         Row("close_robot_l1_stop_near_dist", "robot_close",
