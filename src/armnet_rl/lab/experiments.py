@@ -267,9 +267,10 @@ SUITES: dict[str, list[Row]] = {
                "eval.ema_decay=0.999", "eval.periodic_starts=1024")),
         # 25 of the 26 greedy misses of the two rows above (seed 1 without EMA, seeds 0-2 with) are
         # loops inside the radius between points whose distances to the target differ by 0.00-0.10 cm
-        # (lab.diagnose's loop_spread_cm): the paper's +1 for any gain makes the move to the nearer one and a stop there worth
-        # more than a stop now, and 0.01 cm is 0.02 px of the close view. The move paid the
-        # distance it gains instead (env.move_reward=distance), the row otherwise as close_robot_l1_stop_near.
+        # (lab.diagnose's loop_spread_cm): the paper's +1 for any gain makes the move to the nearer
+        # one and a stop there worth more than a stop now, and 0.01 cm is 0.02 px of the close view.
+        # The move paid the distance it gains instead (env.move_reward=distance), the row otherwise
+        # as close_robot_l1_stop_near.
         Row("close_robot_l1_stop_near_dist", "robot_close",
             "close, robot mode, sparse recipe, stop action, prioritized replay, 100k frames, buffer 60k, "
             "half the starts within three steps, detour cost 1, moves paid the distance gained", SEEDS,
