@@ -170,6 +170,24 @@ def test_the_hard_family_brings_look_alikes_low_contrast_and_a_target_near_the_e
     assert hard.image.std() < 0.7 * plain.image.std()  # halved contrast
 
 
+def test_the_decoys_family_is_the_plain_panel_with_look_alikes_added():
+    kw = dict(seed=9, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
+    plain, decoys = builtin_panel(**kw), builtin_panel(**kw, style="decoys")
+    assert decoys.name == "builtin-decoys-9" and decoys.target_px == plain.target_px
+    assert _look_alikes(decoys, 0.6) == 3 and _look_alikes(plain, 0.5) == 0
+    # Everything else is the plain panel's: the three boxes (10 x 10 cm each, 3% of the panel's
+    # 68 x 54 cm) and the wires they cover are all that differs.
+    changed = (decoys.image != plain.image).any(axis=2)
+    assert 0.03 < changed.mean() < 0.10
+    x, y = (int(v) for v in plain.target_px)
+    r = 6 * 20  # the target's box and its margin
+    assert not changed[y - r:y + r, x - r:x + r].any()
+    # One look-alike in the top zone, 18-25 cm beside the target: its row changed there.
+    top = changed[y - 20:y + 20]
+    cols = np.flatnonzero(top.any(axis=0)) / 20.0
+    assert cols.size and 13 <= np.abs(cols - x / 20.0).min() <= 20  # the box's near edge: 5 cm closer
+
+
 def test_an_unknown_panel_family_is_refused():
-    with pytest.raises(ConfigError, match="style='shiny' is not a panel family: expected one of plain, hard"):
+    with pytest.raises(ConfigError, match="style='shiny' is not a panel family: expected one of plain, hard, decoys"):
         builtin_panel(seed=0, width_px=680, height_px=540, px_per_cm=10.0, cache=False, style="shiny")

@@ -14,6 +14,11 @@ Two families (``style``), each a panel per seed:
   of the target; the contrast is halved towards the mean grey; the light falls off by up to 45%
   across the panel, with a shadow band and a glare spot. A policy trained on plain panels meets
   these scenes for the first time when it is evaluated on them (README, The panel world).
+- ``"decoys"`` (beyond the paper, a training family): the plain panel, target, contrast and light
+  as they are, plus three look-alike thermostats: one in the top zone 18-25 cm left or right of
+  the target (the side per seed), two on the device rows. It teaches that a thermostat's box and
+  dial are not the target, its red needle and LED are, without the hard family's edge target,
+  contrast or light (README, Panels it has not seen).
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ import numpy as np
 
 __all__ = ["STYLES", "draw_panel", "target_of"]
 
-STYLES = ("plain", "hard")
+STYLES = ("plain", "hard", "decoys")
 
 
 def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
@@ -153,9 +158,15 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> t
     yy = np.linspace(-1, 1, h, dtype=np.float32)[:, None]
     xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :]
     light = 1.0 - 0.10 * (xx * xx + yy * yy) + 0.05 * xx - 0.04 * yy
+    # Each family's edits draw from a random stream of their own, so that the plain family's numbers
+    # are drawn as they always were.
     if style == "hard":
-        # Its own random stream, so that the plain family's numbers are drawn as they always were.
         light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]))
+    elif style == "decoys":
+        rng = np.random.default_rng([seed, 13])
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        top_x = float(np.clip(tx + side * rng.uniform(18.0, 25.0), inner_x0 + 5.0, inner_x1 - 5.0))
+        _look_alikes(img, [(top_x, ty)], row_top, inner_x0, inner_x1, H, P, rng)
     # Row blocks bound the float32 working memory to a few hundred MB.
     noise_rng = np.random.default_rng([seed, 1])
     block = 512
@@ -172,11 +183,7 @@ def _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, rng) -> n
     contrast. Returns its light field ``[h, w]``: a steep fall-off, a shadow band and a glare spot."""
     # Look-alikes: one in the top zone, 26-32 cm left of the target (its context, the duct below,
     # is the target's), two on the device rows.
-    spots = [(tx - rng.uniform(26.0, 32.0), ty)]
-    for _ in range(2):
-        spots.append((rng.uniform(inner_x0 + 6.0, inner_x1 - 6.0), rng.uniform(row_top + 6.0, H - 10.0)))
-    for x, y in spots:
-        _thermostat(img, x, y, P, rng, decoy=True)
+    _look_alikes(img, [(tx - rng.uniform(26.0, 32.0), ty)], row_top, inner_x0, inner_x1, H, P, rng)
     # Contrast halved towards the mean grey, as a dim or hazy photo has.
     mean = img.reshape(-1, 3).mean(axis=0).astype(np.float32)
     for r0 in range(0, img.shape[0], 512):
@@ -191,6 +198,15 @@ def _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, rng) -> n
     gx, gy = rng.uniform(-0.8, 0.8, 2)
     light = light + 0.35 * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / 0.02)  # glare
     return light.astype(np.float32)
+
+
+def _look_alikes(img, spots, row_top, inner_x0, inner_x1, H, P, rng) -> None:
+    """Look-alike thermostats (cm) at ``spots`` and two more at random on the device rows."""
+    spots = list(spots)
+    for _ in range(2):
+        spots.append((rng.uniform(inner_x0 + 6.0, inner_x1 - 6.0), rng.uniform(row_top + 6.0, H - 10.0)))
+    for x, y in spots:
+        _thermostat(img, x, y, P, rng, decoy=True)
 
 
 def _screw(img, x, y, r, rng):

@@ -239,7 +239,7 @@ def default_cache_dir() -> Path:
 
 
 def builtin_name(seed: int, style: str = "plain") -> str:
-    """The built-in panel's label: ``builtin-3`` (plain family), ``builtin-hard-3``."""
+    """The built-in panel's label: ``builtin-3`` (plain family), ``builtin-hard-3``, ``builtin-decoys-3``."""
     return f"builtin-{seed}" if style == "plain" else f"builtin-{style}-{seed}"
 
 
@@ -268,8 +268,9 @@ def builtin_panel(
         width_px, height_px: image size; the default is the paper's stitched photo.
         px_per_cm: scale; all parts are drawn in cm, so a smaller scale gives a smaller
             image of the same panel when width/height are scaled alike.
-        style: the family, ``"plain"`` (the paper's setting) or ``"hard"`` (look-alike parts,
-            low contrast, uneven light, the target near the edge; :mod:`armnet_rl.panel_drawing`).
+        style: the family, ``"plain"`` (the paper's setting), ``"hard"`` (look-alike parts,
+            low contrast, uneven light, the target near the edge) or ``"decoys"`` (plain with
+            look-alike parts); :mod:`armnet_rl.panel_drawing`.
     """
     if style not in STYLES:
         raise ConfigError(f"style={style!r} is not a panel family: expected one of {', '.join(STYLES)}")

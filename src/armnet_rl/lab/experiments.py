@@ -219,6 +219,11 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_l1_mixed8_100k", "robot_far",
             "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels, 100k frames", (0, 1),
             overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]", "train.frames=100000")),
+        # Training never sees the hard family: the decoys family is the plain panel with look-alike
+        # thermostats added (a box and dial without the red needle and LED), so that the target has
+        # to be told from them by what only it has.
+        Row("ann_decoys8", "paper_far_ann", "far, ANN, trained on 8 plain panels with look-alikes (decoys-0:8)",
+            overrides=_HELD_OUT + ("env.scene.panels=[decoys-0:8]",)),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
@@ -702,7 +707,7 @@ def gap_table(stats: list[dict]) -> str:
 
 
 def families_figure(path: Path, seeds=(8, 9)) -> Path:
-    """The two families of the built-in panel side by side (held-out seeds, resampled to 20 px/cm
+    """The families of the built-in panel side by side (held-out seeds, resampled to 20 px/cm
     as the suite reads them), the target marked: what ``eval.panels`` of the panels suite evaluates on."""
     names = [(style, k) for style in STYLES for k in seeds]
     fig = Figure(figsize=(4.2 * len(seeds), 3.4 * len(STYLES)))
@@ -801,7 +806,7 @@ def write_results(suite: str, rows: list[Row], out: Path, results_dir: Path, see
     by_panel = panels_table(stats)
     if by_panel:
         families = families_figure(figures / f"{suite}_families.png")
-        fig_lines.insert(0, f"![the two families, held-out seeds 8 and 9; the star is the target](figures/{families.name})")
+        fig_lines.insert(0, f"![the families, held-out seeds 8 and 9; the star is the target](figures/{families.name})")
         text += [_PANELS_NOTE, "", by_panel]
     if pareto:
         fig_lines.insert(0, f"![accuracy against cost](figures/{pareto.name})")
