@@ -140,6 +140,11 @@ def test_packaged_photo_scene_loads_by_pkg_path():
 def _look_alikes(scene, threshold: float) -> int:
     """How many places 5 cm or more from the target look like its dial (normalised correlation of
     the 8 x 8 cm patch around it, grey)."""
+    return len(_look_alike_places(scene, threshold))
+
+
+def _look_alike_places(scene, threshold: float) -> list[tuple[float, float]]:
+    """The centres (cm from the target, x right and y down) of the places :func:`_look_alikes` counts."""
     g = cv2.cvtColor(scene.image, cv2.COLOR_RGB2GRAY).astype(np.float32)
     x, y = (int(v) for v in scene.target_px)
     r = int(4 * scene.px_per_cm)
@@ -147,11 +152,11 @@ def _look_alikes(scene, threshold: float) -> int:
     yy, xx = np.mgrid[:match.shape[0], :match.shape[1]]
     far = 5 * scene.px_per_cm
     match[np.hypot(xx - (x - r), yy - (y - r)) < far] = -1
-    found = 0
+    found = []
     while match.max() > threshold:
         i, j = np.unravel_index(match.argmax(), match.shape)
         match[np.hypot(xx - j, yy - i) < far] = -1
-        found += 1
+        found.append(((j - (x - r)) / scene.px_per_cm, (i - (y - r)) / scene.px_per_cm))
     return found
 
 
@@ -170,22 +175,20 @@ def test_the_hard_family_brings_look_alikes_low_contrast_and_a_target_near_the_e
     assert hard.image.std() < 0.7 * plain.image.std()  # halved contrast
 
 
-def test_the_decoys_family_is_the_plain_panel_with_look_alikes_added():
-    kw = dict(seed=9, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
+@pytest.mark.parametrize("seed", [3, 9])
+def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(seed):
+    kw = dict(seed=seed, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
     plain, decoys = builtin_panel(**kw), builtin_panel(**kw, style="decoys")
-    assert decoys.name == "builtin-decoys-9" and decoys.target_px == plain.target_px
-    assert _look_alikes(decoys, 0.6) == 3 and _look_alikes(plain, 0.5) == 0
-    # Everything else is the plain panel's: the three boxes (10 x 10 cm each, 3% of the panel's
-    # 68 x 54 cm) and the wires they cover are all that differs.
-    changed = (decoys.image != plain.image).any(axis=2)
-    assert 0.03 < changed.mean() < 0.10
-    x, y = (int(v) for v in plain.target_px)
-    r = 6 * 20  # the target's box and its margin
-    assert not changed[y - r:y + r, x - r:x + r].any()
-    # One look-alike in the top zone, 18-25 cm beside the target: its row changed there.
-    top = changed[y - 20:y + 20]
-    cols = np.flatnonzero(top.any(axis=0)) / 20.0
-    assert cols.size and 13 <= np.abs(cols - x / 20.0).min() <= 20  # the box's near edge: 5 cm closer
+    assert decoys.name == f"builtin-decoys-{seed}"
+    # The target anywhere along the top, 14 cm or more from either edge; its height the plain one's.
+    x, y = (int(v) for v in decoys.target_px)
+    assert 14 <= x / 20 <= 68 - 14 and y == plain.target_px[1]
+    assert {builtin_panel(**{**kw, "seed": k}, style="decoys").target_px[0] for k in range(4)} != {x}
+    places = _look_alike_places(decoys, 0.6)
+    assert len(places) == 3 and _look_alikes(plain, 0.5) == 0
+    # One of them in the top zone, 18-30 cm beside the target; the other two below it, on the rows.
+    assert sorted(abs(dy) < 0.5 and 18 <= abs(dx) <= 30 for dx, dy in places) == [False, False, True]
+    assert decoys.image.std() > 0.9 * plain.image.std()  # the plain family's contrast
 
 
 def test_an_unknown_panel_family_is_refused():

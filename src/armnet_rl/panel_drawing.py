@@ -14,11 +14,13 @@ Two families (``style``), each a panel per seed:
   of the target; the contrast is halved towards the mean grey; the light falls off by up to 45%
   across the panel, with a shadow band and a glare spot. A policy trained on plain panels meets
   these scenes for the first time when it is evaluated on them (README, The panel world).
-- ``"decoys"`` (beyond the paper, a training family): the plain panel, target, contrast and light
-  as they are, plus three look-alike thermostats: one in the top zone 18-25 cm left or right of
-  the target (the side per seed), two on the device rows. It teaches that a thermostat's box and
-  dial are not the target, its red needle and LED are, without the hard family's edge target,
-  contrast or light (README, Panels it has not seen).
+- ``"decoys"`` (beyond the paper, a training family): the plain panel's parts, contrast and light,
+  with the thermostat (and the parts laid out around it) anywhere along the top zone, 14 cm or
+  more from either edge, and three look-alike thermostats: one in the top zone 18-30 cm left or
+  right of the target, two on the device rows. Neither the place nor the surroundings tell the
+  target then, only what it alone has (the red needle, the LED, its label), so that a policy
+  trained on it has to look at the thermostat itself; the hard family's contrast and light it
+  does not have (README, Panels it has not seen).
 """
 from __future__ import annotations
 
@@ -32,13 +34,16 @@ STYLES = ("plain", "hard", "decoys")
 
 def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
     """Centre of the thermostat dial (px): top centre, shifted a little with the seed; in the hard
-    family near the top right corner, 12-16 cm from the right edge."""
+    family near the top right corner, 12-16 cm from the right edge; in the decoys family anywhere
+    along the top, 14 cm or more from either edge."""
     _check_style(style)
     rng = np.random.default_rng([seed, 7])
     dx = rng.uniform(-3.0, 3.0) * ppc
     y = round(min(11.0 * ppc, h * 0.25))
     if style == "hard":
         return (round(w - (14.0 * ppc + dx * 2 / 3)), y)
+    if style == "decoys":
+        return (round(14.0 * ppc + rng.uniform(0.0, 1.0) * (w - 28.0 * ppc)), y)
     return (round(w / 2 + dx), y)
 
 
@@ -164,8 +169,9 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> t
         light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]))
     elif style == "decoys":
         rng = np.random.default_rng([seed, 13])
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        top_x = float(np.clip(tx + side * rng.uniform(18.0, 25.0), inner_x0 + 5.0, inner_x1 - 5.0))
+        d = rng.uniform(18.0, 30.0)
+        sides = [x for x in (tx - d, tx + d) if inner_x0 + 5.0 <= x <= inner_x1 - 5.0]
+        top_x = sides[int(rng.integers(len(sides)))] if sides else float(np.clip(tx - d, inner_x0 + 5.0, inner_x1 - 5.0))
         _look_alikes(img, [(top_x, ty)], row_top, inner_x0, inner_x1, H, P, rng)
     # Row blocks bound the float32 working memory to a few hundred MB.
     noise_rng = np.random.default_rng([seed, 1])

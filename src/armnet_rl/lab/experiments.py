@@ -219,11 +219,14 @@ SUITES: dict[str, list[Row]] = {
         Row("robot_l1_mixed8_100k", "robot_far",
             "far, robot mode, sparse recipe, trained on 4 plain and 4 hard panels, 100k frames", (0, 1),
             overrides=_STORED_MC + _L1 + _HELD_OUT + ("env.scene.panels=[plain-0:4,hard-0:4]", "train.frames=100000")),
-        # Training never sees the hard family: the decoys family is the plain panel with look-alike
-        # thermostats added (a box and dial without the red needle and LED), so that the target has
-        # to be told from them by what only it has.
-        Row("ann_decoys8", "paper_far_ann", "far, ANN, trained on 8 plain panels with look-alikes (decoys-0:8)",
-            overrides=_HELD_OUT + ("env.scene.panels=[decoys-0:8]",)),
+        # Training never sees the hard family: the decoys family is the plain panel with the target
+        # anywhere along the top and look-alike thermostats (a box and dial without the red needle
+        # and LED) beside it, so that only what the target alone has tells it. Validated (and so
+        # best.pt) on decoys-0, a training panel.
+        Row("ann_decoys8", "paper_far_ann", "far, ANN, trained on 8 decoys panels (plain, the target moved, look-alikes)",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:8]")),
+        Row("ann_decoys8_100k", "paper_far_ann", "far, ANN, trained on 8 decoys panels, 100k frames",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:8]", "train.frames=100000")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
