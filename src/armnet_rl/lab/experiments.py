@@ -231,6 +231,8 @@ SUITES: dict[str, list[Row]] = {
         # both families fail); 64 leave the target's own look as the one thing they share.
         Row("ann_decoys64_100k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 100k frames",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=100000")),
+        Row("ann_decoys64_200k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 200k frames",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
