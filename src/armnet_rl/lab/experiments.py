@@ -233,6 +233,9 @@ SUITES: dict[str, list[Row]] = {
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=100000")),
         Row("ann_decoys64_200k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 200k frames",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000")),
+        Row("ann_plain8_decoys64_200k", "paper_far_ann", "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+                                   "train.frames=200000")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
