@@ -4,7 +4,7 @@
 the thermostat's centre (px) without drawing. :func:`armnet_rl.scene.builtin_panel` caches the
 drawing on disk; bump ``scene.GENERATOR_VERSION`` when the drawing changes.
 
-Two families (``style``), each a panel per seed:
+Three families (``style``), each a panel per seed:
 
 - ``"plain"`` (the default, the paper's setting): the thermostat at the top centre, the only one
   of its kind, under soft, nearly even light.

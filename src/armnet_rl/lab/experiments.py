@@ -228,7 +228,8 @@ SUITES: dict[str, list[Row]] = {
         Row("ann_decoys8_100k", "paper_far_ann", "far, ANN, trained on 8 decoys panels, 100k frames",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:8]", "train.frames=100000")),
         # Eight panels with the target in eight places are learnt as eight layouts (unseen panels of
-        # both families fail); 64 leave the target's own look as the one thing they share.
+        # every family fail); 64 centre unseen decoys panels but not the plain and hard ones (README,
+        # Panels it has not seen).
         Row("ann_decoys64_100k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 100k frames",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=100000")),
         Row("ann_decoys64_200k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 200k frames",
