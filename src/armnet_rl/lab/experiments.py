@@ -235,7 +235,7 @@ SUITES: dict[str, list[Row]] = {
         Row("ann_decoys64_200k", "paper_far_ann", "far, ANN, trained on 64 decoys panels, 200k frames",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000")),
         Row("ann_plain8_decoys64_200k", "paper_far_ann", "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames",
-            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
                                    "train.frames=200000")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
