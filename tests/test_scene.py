@@ -194,3 +194,24 @@ def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(s
 def test_an_unknown_panel_family_is_refused():
     with pytest.raises(ConfigError, match="style='shiny' is not a panel family: expected one of plain, hard, decoys"):
         builtin_panel(seed=0, width_px=680, height_px=540, px_per_cm=10.0, cache=False, style="shiny")
+
+
+def test_a_hard_panel_can_leave_out_each_of_its_edits_and_keep_the_rest():
+    """The ablation's panels (``armnet_rl.lab.ablate``): each edit left out changes what it drew
+    and nothing else, and none left out is the hard panel itself."""
+    kw = dict(seed=9, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False, style="hard")
+    hard = builtin_panel(**kw)
+    assert np.array_equal(builtin_panel(**kw, without=()).image, hard.image)
+    no_look = builtin_panel(**kw, without=("look_alikes",))
+    assert _look_alikes(hard, 0.6) == 3 and _look_alikes(no_look, 0.6) == 0
+    assert (np.abs(no_look.image.astype(int) - hard.image).max(axis=2) > 0).mean() < 0.15  # only where they were
+    assert builtin_panel(**kw, without=("contrast",)).image.std() > 1.5 * hard.image.std()
+    no_glare = builtin_panel(**kw, without=("glare",))
+    assert (no_glare.image != hard.image).any(axis=2).mean() < 0.1 and no_glare.image.mean() < hard.image.mean()
+    named = builtin_panel(**kw, without=("band", "glare"))
+    assert named.name == "builtin-hard-9-without-band-glare" and named.target_px == hard.target_px
+    with pytest.raises(ConfigError, match=r"without=\['shadow'\] is not a set of the hard family's edits: expected a "
+                                          "subset of look_alikes, contrast, falloff, band, glare"):
+        builtin_panel(**kw, without=("shadow",))
+    with pytest.raises(ConfigError, match="with style='hard' \\(got style='plain'\\)"):
+        builtin_panel(**{**kw, "style": "plain"}, without=("band",))

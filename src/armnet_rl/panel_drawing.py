@@ -27,9 +27,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["STYLES", "draw_panel", "target_of"]
+__all__ = ["STYLES", "HARD_EDITS", "draw_panel", "target_of"]
 
 STYLES = ("plain", "hard", "decoys")
+# The hard family's edits of a drawn panel, each of which ``draw_panel(..., without=...)`` can leave
+# out (to tell which of them fails a policy: ``armnet_rl.lab.ablate``). Its place of the target is
+# not one: the layout is drawn around it.
+HARD_EDITS = ("look_alikes", "contrast", "falloff", "band", "glare")
 
 
 def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
@@ -60,15 +64,22 @@ _RAIL = (185, 188, 192)
 _WIRE_COLORS = [(30, 60, 160), (120, 70, 30), (25, 25, 25), (200, 190, 30), (90, 90, 90), (180, 30, 30)]
 
 
-def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> tuple[np.ndarray, tuple[float, float]]:
+def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain",
+               without: tuple[str, ...] = ()) -> tuple[np.ndarray, tuple[float, float]]:
     """Draw the panel ``[h, w, 3]`` uint8 RGB at ``ppc`` px/cm, and its target (px). Parts are laid
     out in cm, so their look is scale-free.
 
     The layout gives every region a look of its own (rows differ in device type and colour;
     the left and right halves differ in content), so that a 20 cm or 40 cm view tells the
     policy where it is, as a real panel does. ``style="hard"``: see the module's docstring.
+    ``without``: hard-family edits (:data:`HARD_EDITS`) to leave out, the rest of the panel drawn
+    bit for bit as with them (where the falloff goes, the plain family's soft light stays).
     """
     _check_style(style)
+    unknown = [e for e in without if e not in HARD_EDITS]
+    if unknown or (without and style != "hard"):
+        raise ValueError(f"without={list(without)!r} is not a set of the hard family's edits: expected a subset of "
+                         f"{', '.join(HARD_EDITS)} with style='hard' (got style={style!r})")
     rng = np.random.default_rng(seed)
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _PLATE
@@ -166,7 +177,8 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> t
     # Each family's edits draw from a random stream of their own, so that the plain family's numbers
     # are drawn as they always were.
     if style == "hard":
-        light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]))
+        light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]),
+                           light, without)
     elif style == "decoys":
         rng = np.random.default_rng([seed, 13])
         d = rng.uniform(18.0, 30.0)
@@ -184,25 +196,34 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain") -> t
     return img, target
 
 
-def _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, rng) -> np.ndarray:
+def _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, rng, soft_light, without=()) -> np.ndarray:
     """The hard family's edits of a drawn panel (in place): look-alike thermostats and halved
-    contrast. Returns its light field ``[h, w]``: a steep fall-off, a shadow band and a glare spot."""
+    contrast. Returns its light field ``[h, w]``: a steep fall-off, a shadow band and a glare spot.
+    ``without``: edits to leave out (:data:`HARD_EDITS`); the random numbers are drawn all the same,
+    so that the others stay as they are. ``soft_light``: the plain family's, kept without the falloff."""
     # Look-alikes: one in the top zone, 26-32 cm left of the target (its context, the duct below,
     # is the target's), two on the device rows.
+    before = img.copy() if "look_alikes" in without else None
     _look_alikes(img, [(tx - rng.uniform(26.0, 32.0), ty)], row_top, inner_x0, inner_x1, H, P, rng)
-    # Contrast halved towards the mean grey, as a dim or hazy photo has.
+    # Contrast halved towards the mean grey, as a dim or hazy photo has (the mean with the
+    # look-alikes, so that leaving them out changes their pixels alone).
     mean = img.reshape(-1, 3).mean(axis=0).astype(np.float32)
-    for r0 in range(0, img.shape[0], 512):
-        part = img[r0:r0 + 512].astype(np.float32)
-        img[r0:r0 + 512] = np.clip(mean + 0.5 * (part - mean), 0, 255).astype(np.uint8)
+    if before is not None:
+        img[:] = before
+    if "contrast" not in without:
+        for r0 in range(0, img.shape[0], 512):
+            part = img[r0:r0 + 512].astype(np.float32)
+            img[r0:r0 + 512] = np.clip(mean + 0.5 * (part - mean), 0, 255).astype(np.uint8)
     # Uneven light: 45% darker at the dark side (left or right, per seed), a shadow band across.
     side = 1.0 if rng.random() < 0.5 else -1.0
-    light = 0.775 + 0.225 * side * xx - 0.05 * yy
+    light = 0.775 + 0.225 * side * xx - 0.05 * yy if "falloff" not in without else soft_light
     a = rng.uniform(-0.6, 0.6)
     band = np.abs(yy * np.cos(a) - xx * np.sin(a) - rng.uniform(-0.5, 0.5))
-    light = light - 0.18 * np.exp(-(band / 0.12) ** 2)
+    if "band" not in without:
+        light = light - 0.18 * np.exp(-(band / 0.12) ** 2)
     gx, gy = rng.uniform(-0.8, 0.8, 2)
-    light = light + 0.35 * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / 0.02)  # glare
+    if "glare" not in without:
+        light = light + 0.35 * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / 0.02)
     return light.astype(np.float32)
 
 

@@ -253,6 +253,7 @@ def builtin_panel(
     cache: bool = True,
     cache_dir: str | os.PathLike | None = None,
     style: str = "plain",
+    without: tuple[str, ...] = (),
 ) -> PanelScene:
     """The built-in electrical panel, drawn procedurally and cached on disk.
 
@@ -271,6 +272,8 @@ def builtin_panel(
         style: the family, ``"plain"`` (the paper's setting), ``"hard"`` (look-alike parts,
             low contrast, uneven light, the target near the edge) or ``"decoys"`` (plain with
             look-alike parts); :mod:`armnet_rl.panel_drawing`.
+        without: the hard family's edits to leave out (``panel_drawing.HARD_EDITS``; an ablation,
+            ``armnet_rl.lab.ablate``), named ``builtin-hard-9-without-band-glare``.
     """
     if style not in STYLES:
         raise ConfigError(f"style={style!r} is not a panel family: expected one of {', '.join(STYLES)}")
@@ -278,17 +281,24 @@ def builtin_panel(
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 200:
             raise ConfigError(f"{name} must be an integer >= 200, got {v!r}")
     px_per_cm = _positive_number(px_per_cm, "px_per_cm")
-    image = _panel_image(seed, width_px, height_px, px_per_cm, cache, None if cache_dir is None else str(cache_dir), style)
+    without = tuple(without)
+    try:
+        image = _panel_image(seed, width_px, height_px, px_per_cm, cache, None if cache_dir is None else str(cache_dir),
+                             style, without)
+    except ValueError as e:  # an edit the family does not have
+        raise ConfigError(str(e)) from None
     target = target_of(width_px, height_px, px_per_cm, seed, style)
-    return PanelScene(image, px_per_cm, target, pad_px, pad_color, name=builtin_name(seed, style))
+    name = builtin_name(seed, style) + "".join(f"-{e}" for e in ("without", *without) if without)
+    return PanelScene(image, px_per_cm, target, pad_px, pad_color, name=name)
 
 
 @functools.lru_cache(maxsize=4)
 def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cache: bool, cache_dir: str | None,
-                 style: str) -> np.ndarray:
+                 style: str, without: tuple[str, ...] = ()) -> np.ndarray:
     """The built-in panel's pixels ``[H, W, 3]`` uint8: the cached file memory-mapped, or drawn (and cached)."""
     family = "" if style == "plain" else f"{style}-"
-    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}"
+    edits = "".join(f"-{e}" for e in ("without", *without) if without)
+    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}{edits}"
     path = None
     if cache:
         digest = hashlib.sha1(key.encode()).hexdigest()[:10]
@@ -301,7 +311,7 @@ def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cac
                     return np.ascontiguousarray(image)
             except (OSError, ValueError):
                 pass
-    image, _ = draw_panel(seed, width_px, height_px, px_per_cm, style)
+    image, _ = draw_panel(seed, width_px, height_px, px_per_cm, style, without)
     if path is not None:
         _save_atomic(path, image)
     return np.ascontiguousarray(image)
