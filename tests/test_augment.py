@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from armnet_rl.augment import PRESETS, CameraFaults, apply, draw_gains, motion_blur
+from armnet_rl.augment import PRESETS, CameraFaults, apply, draw_gains, light_field, motion_blur, neutral_gains
 from armnet_rl.config import Config, validate
 from armnet_rl.envs import PanelCenteringVectorEnv
 from armnet_rl.errors import ConfigError
@@ -20,7 +20,7 @@ def _frames(n=4, seed=0):
 
 def test_no_faults_is_the_identity():
     f = _frames()
-    assert apply(f, CameraFaults(), np.ones((4, 4)), np.full(4, -1), np.random.default_rng(0)) is f
+    assert apply(f, CameraFaults(), neutral_gains(4, 3), np.full(4, -1), np.random.default_rng(0)) is f
 
 
 def test_motion_blur_runs_along_the_move_only():
@@ -38,15 +38,44 @@ def test_gains_and_contrast_and_noise():
     rng = np.random.default_rng(0)
     flat = np.full((3, 3, 40, 40), 100, np.uint8)
     g = draw_gains(rng, 3, 3, CameraFaults(white_balance=0.2, exposure=0.3, contrast=0.5))
-    assert g.shape == (3, 4) and (np.abs(g[:, :3] - 1) <= 0.2 * 1.3 + 0.3 + 1e-9).all()
+    assert g.shape == (3, 6) and (np.abs(g[:, :3] - 1) <= 0.2 * 1.3 + 0.3 + 1e-9).all()
     out = apply(flat, CameraFaults(white_balance=0.2, exposure=0.3), g, np.full(3, -1), rng)
     assert np.allclose(out[:, :, 0, 0], np.rint(100 * g[:, :3]))  # a flat image only sees the gains
-    noisy = apply(flat, CameraFaults(noise=5.0), np.ones((3, 4)), np.full(3, -1), rng)
+    assert (g[:, 4:] == 0).all()  # no uneven light asked: none drawn
+    noisy = apply(flat, CameraFaults(noise=5.0), neutral_gains(3, 3), np.full(3, -1), rng)
     assert 3.5 < noisy.astype(float).std() < 6.5
     with pytest.raises(ValueError, match="white_balance must be < 1"):
         CameraFaults(white_balance=1.5)
     with pytest.raises(ValueError, match="noise must be a number >= 0"):
         CameraFaults(noise=-1.0)
+
+
+def test_uneven_light_falls_off_across_the_frame_towards_its_direction():
+    f = light_field(np.array([0.5, 0.3]), np.array([0.0, np.pi / 2]), 40, 40)
+    assert f.shape == (2, 1, 40, 40)
+    # Dark side right (angle 0): 1 at the left edge, 0.5 at the right, even down each column.
+    assert np.allclose(f[0, 0, :, 0], 1.0) and np.allclose(f[0, 0, :, -1], 0.5) and np.allclose(f[0, 0, 0], f[0, 0, -1])
+    assert (np.diff(f[0, 0, 0]) < 0).all()
+    assert np.allclose(f[1, 0, 0], 1.0) and np.allclose(f[1, 0, -1], 0.7)  # dark side down (pi/2)
+    # Through apply: a flat frame's brightness follows the field; the preset draws fall-offs up to 0.5.
+    rng = np.random.default_rng(0)
+    g = draw_gains(rng, 500, 3, PRESETS["light"])
+    assert g.shape == (500, 6) and 0 <= g[:, 4].min() < 0.05 and 0.45 < g[:, 4].max() <= 0.5
+    flat = np.full((1, 3, 40, 40), 200, np.uint8)
+    gains = neutral_gains(1, 3)
+    gains[0, 4:] = [0.5, np.pi]  # dark side left
+    out = apply(flat, CameraFaults(light=0.5), gains, np.full(1, -1), rng)
+    assert out[0, :, :, 0].max() == 100 and out[0, :, :, -1].min() == 200
+    with pytest.raises(ConfigError, match="light must be < 1"):
+        CameraFaults(light=1.0)
+
+
+def test_the_light_preset_leaves_the_faults_presets_stream_alone():
+    # The faults preset draws no light: the gains it drew before the light existed, number for number.
+    a = draw_gains(np.random.default_rng(7), 4, 3, PRESETS["faults"])
+    rng = np.random.default_rng(7)
+    wb, ex, ct = rng.uniform(0.85, 1.15, (4, 3)), rng.uniform(0.75, 1.25, (4, 1)), rng.uniform(0.8, 1.2, (4, 1))
+    assert np.array_equal(a[:, :4], np.concatenate([wb * ex, ct], axis=1)) and (a[:, 4:] == 0).all()
 
 
 def test_env_with_faults_differs_from_clean_and_keeps_the_dynamics(small_scene):
@@ -94,7 +123,7 @@ def test_a_share_of_faults_gives_that_share_of_episodes_the_faults_and_the_rest_
 @pytest.mark.parametrize("augment, share, match", [
     ("faults", 0.0, "env.augment_share=0.0 is not valid: expected a number in (0, 1]"),
     ("faults", 1.5, "env.augment_share=1.5 is not valid: expected a number in (0, 1]"),
-    ("none", 0.5, "env.augment_share=0.5 needs env.augment=faults"),
+    ("none", 0.5, "env.augment_share=0.5 needs camera faults, env.augment=faults or light"),
 ])
 def test_a_bad_share_of_faults_is_refused_with_its_value(augment, share, match):
     cfg = OmegaConf.structured(Config)

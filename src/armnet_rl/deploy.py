@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 
 from .agent import make_run_qnet, make_scene, run_scenario
 from .allocator import tune_malloc
-from .augment import PRESETS, CameraFaults, apply, draw_gains
+from .augment import PRESETS, CameraFaults, apply, draw_gains, neutral_gains
 from .cli import exit_on_user_error
 from .errors import ConfigError
 from .events import EventDrivenArmNet
@@ -232,7 +232,7 @@ class SimulatedCamera:
     px: int = 240
     faults: CameraFaults = field(default_factory=CameraFaults)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(1))
-    gains: np.ndarray = field(default_factory=lambda: np.ones((1, 4)))
+    gains: np.ndarray = field(default_factory=lambda: neutral_gains(1, 3))
 
     def new_approach(self) -> None:
         self.gains = draw_gains(self.rng, 1, 3, self.faults)

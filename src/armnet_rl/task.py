@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .augment import PRESETS, CameraFaults, apply, draw_gains
+from .augment import PRESETS, CameraFaults, apply, draw_gains, neutral_gains
 from .camera import Camera
 from .errors import ConfigError
 from .scene import PanelScene, builtin_panel
@@ -355,7 +355,7 @@ class PanelTask:
         self.positions = np.zeros((num_envs, 2))
         self.steps = np.zeros(num_envs, dtype=np.int64)
         # Camera faults (training augmentation): per-approach gains, and each env's last move.
-        self.gains = np.ones((num_envs, self.camera.channels + 1))
+        self.gains = neutral_gains(num_envs, self.camera.channels)
         self.faulty = np.ones(num_envs, dtype=bool)  # this approach has the faults (faults.share)
         self.moves = np.full(num_envs, -1)
         self.stopped = np.zeros(num_envs, dtype=bool)  # the last action was the stop (stop_action)

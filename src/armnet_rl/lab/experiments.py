@@ -237,6 +237,12 @@ SUITES: dict[str, list[Row]] = {
         Row("ann_plain8_decoys64_200k", "paper_far_ann", "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames",
             (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
                                    "train.frames=200000")),
+        # What is left on hard-9 for that row is its halved contrast and its light (python -m
+        # armnet_rl.lab.ablate): the same with the photometric augmentation on half the episodes.
+        Row("ann_plain8_decoys64_light_200k", "paper_far_ann",
+            "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light and contrast on half the episodes",
+            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+                                   "train.frames=200000", "env.augment=light", "env.augment_share=0.5")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
