@@ -243,6 +243,14 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light and contrast on half the episodes",
             (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
                                    "train.frames=200000", "env.augment=light", "env.augment_share=0.5")),
+        # It centres hard-9 (97.44, 100.00%) but swings on the rest: twice the frames; and the light
+        # alone on the plain panels, against ann_plain8.
+        Row("ann_plain8_decoys64_light_400k", "paper_far_ann",
+            "far, ANN, trained on 8 plain and 64 decoys panels, 400k frames, uneven light and contrast on half the episodes",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+                                   "train.frames=400000", "env.augment=light", "env.augment_share=0.5")),
+        Row("ann_plain8_light", "paper_far_ann", "far, ANN, trained on 8 plain panels, uneven light and contrast on half the episodes",
+            overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]", "env.augment=light", "env.augment_share=0.5")),
     ],
     # Issue #13: a stop action (env.stop_action=true, beyond the paper) against the paper's game,
     # which ends at the first lattice point inside the success radius: the far view's error and
