@@ -312,6 +312,8 @@ def _cli(*args, timeout=300):
         (["env.scene.panels=[plain-0:3,plain-1]", "env.scene.px_per_cm=20"], "expected each panel once"),
         (["eval.panels=[hard-1,shiny-3]"], "eval.panels entry 'shiny-3' is not valid: expected STYLE-SEED or STYLE-FROM:TO"),
         (["eval.panels=[hard-3:3]"], "eval.panels entry 'hard-3:3' is not valid"),
+        (["eval.validation_panels=[plain-0:9]", "env.scene.px_per_cm=10", "eval.periodic_starts=4"],
+         "eval.validation_panels=['plain-0:9'] names 9 panels: expected at most eval.periodic_starts=4"),
         (["env.scene.image=a.jpg", "env.scene.annotation=a.yaml", "env.scene.style=hard"],
          "env.scene.seed, .style and .panels are the built-in panel's"),
         (["loss.n_steps=0"], "loss.n_steps=0 is not valid: expected a number > 0"),
@@ -413,6 +415,34 @@ def test_varying_run_resumes_with_each_episodes_view(tmp_path, photo):
     assert np.array_equal(a["task"]["view"], b["task"]["view"])
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
+
+
+def test_the_validation_can_play_on_several_panels(tmp_path):
+    """eval.validation_panels: the periodic validation's starts split over the panels named, a
+    training panel reused, the score the start-weighted mean of each panel's."""
+    from armnet_rl.evaluation import evaluate
+    from armnet_rl.training import build, validate_on, validation_set
+
+    cfg = make_cfg("model=ann", "env.scene.panels=[plain-0:3]", "env.scene.px_per_cm=10",
+                   "eval.validation_panels=[plain-1:3,hard-0]", *SMALL)
+    p = build(cfg, tmp_path)
+    assert [s.name for s in p.validation_scenes] == ["builtin-1@10px/cm", "builtin-2@10px/cm", "builtin-hard-0@10px/cm"]
+    train = p.env.base_env._env.task.scenes  # the training panels, plain-0 to 2: 1 and 2 reused
+    assert p.validation_scenes[0] is train[1] and p.validation_scenes[1] is train[2]
+    validation = validation_set(p, cfg)
+    assert [len(starts) for _, starts in validation] == [3, 3, 2]  # eval.periodic_starts=8
+    assert not np.array_equal(validation[0][1], validation[1][1])  # a stream per panel
+    each = [evaluate(cfg, p.actor, p.qnet, scene, starts) for scene, starts in validation]
+    res = validate_on(cfg, p, validation)
+    assert res["n_starts"] == 8
+    assert res["success_rate"] == pytest.approx(sum(r["success_rate"] * r["n_starts"] for r in each) / 8)
+    assert res["mean_error_cm"] == pytest.approx(sum(r["mean_error_cm"] * r["n_starts"] for r in each) / 8)
+    # Without it, the run's own panel and its starts as ever.
+    own = build(make_cfg("model=ann", *SMALL), tmp_path / "own")
+    [(scene, starts)] = validation_set(own, own.cfg)
+    assert scene is own.scene and len(starts) == 8
+    p.collector.shutdown()
+    own.collector.shutdown()
 
 
 def test_a_run_on_several_panels_resumes_with_each_episodes_panel(tmp_path):

@@ -78,6 +78,7 @@ __all__ = [
     "WindowQNet",
     "make_scene",
     "make_train_scenes",
+    "make_validation_scenes",
     "make_train_env",
     "make_actor",
     "make_curriculum",
@@ -115,6 +116,20 @@ def make_train_scenes(s: SceneConfig, scene: PanelScene) -> PanelScene | list[Pa
         return scene
     own = f"{s.style}-{s.seed}"
     return [scene if name == own else make_scene(s, name) for name in names]
+
+
+def make_validation_scenes(cfg, scene: PanelScene, train: PanelScene | list[PanelScene]) -> list[PanelScene]:
+    """The panels of the periodic validation: ``[scene]`` (the run's own), or one per entry of
+    ``eval.validation_panels``, the run's own panel or a training panel (``train``,
+    :func:`make_train_scenes`) reused where it is one of them."""
+    names = panels(cfg.eval.validation_panels, "eval.validation_panels")
+    if not names:
+        return [scene]
+    s = cfg.env.scene
+    own = f"{s.style}-{s.seed}"
+    built = dict(zip(panels(s.panels, "env.scene.panels"), train)) if isinstance(train, list) else {}
+    built.setdefault(own, scene)
+    return [built[n] if n in built else make_scene(s, n) for n in names]
 
 
 def scenario_overrides(e: EnvConfig) -> dict:

@@ -235,6 +235,10 @@ class EvalConfig:
     starts: Optional[int] = None  # final evaluation: a subsample of the grid; None: all starts
     every_frames: int = 10_000  # periodic evaluation period (0: only at the end)
     periodic_starts: int = 256  # random starts (a fixed validation set, not grid points) of each periodic evaluation
+    # Built-in panels the periodic validation (and so best.pt's selection) plays on, named as
+    # env.scene.panels (e.g. [plain-0:8,decoys-0:8]): periodic_starts split evenly among them, each
+    # panel its own fixed starts, the score over all of them. []: the run's own panel (env.scene.seed, .style).
+    validation_panels: List[str] = field(default_factory=list)
     select_best: bool = True  # the final evaluation uses the weights that did best on the validation set
     # > 0: every evaluation (periodic, final, and so best.pt) uses an exponential moving average of
     # the weights, updated after each optimisation step with this decay (0.999: about the last
@@ -432,6 +436,16 @@ def validate(cfg: DictConfig | Config) -> None:
         _positive(v, "eval.views_cm[...]")
     panels(c.eval.panels, "eval.panels")
     s = c.env.scene
+    checked = panels(c.eval.validation_panels, "eval.validation_panels")
+    if checked and s.image is not None:
+        raise ConfigError(f"eval.validation_panels={list(c.eval.validation_panels)} names built-in panels: with "
+                          f"env.scene.image={s.image!r} expected []")
+    if len(checked) > 1 and s.px_per_cm is None:
+        raise ConfigError(f"eval.validation_panels={list(c.eval.validation_panels)} needs env.scene.px_per_cm (e.g. 20): "
+                          f"got None, which would build {len(checked)} full-resolution panels")
+    if len(checked) > c.eval.periodic_starts:
+        raise ConfigError(f"eval.validation_panels={list(c.eval.validation_panels)} names {len(checked)} panels: expected "
+                          f"at most eval.periodic_starts={c.eval.periodic_starts}, a start on each")
     train = panels(s.panels, "env.scene.panels")
     if s.image is not None and (s.style != "plain" or train or s.seed != 0):
         raise ConfigError(f"env.scene.seed, .style and .panels are the built-in panel's: with env.scene.image={s.image!r} "

@@ -18,7 +18,7 @@ import logging
 import random
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,8 @@ class Parts:
     # The weights that did best on the validation starts so far: {"frames", "success_rate",
     # "mean_error_cm", "model"}; None before the first periodic evaluation.
     best: dict | None = None
+    # The periodic validation's panels ([scene] unless eval.validation_panels names others).
+    validation_scenes: list = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> None:
@@ -69,7 +71,8 @@ def build(cfg, run_dir: Path) -> Parts:
     """All parts of a run, from its config."""
     seed_everything(cfg.seed)
     scene = A.make_scene(cfg.env.scene)
-    env = A.make_train_env(cfg, A.make_train_scenes(cfg.env.scene, scene), seed=cfg.seed)
+    train_scenes = A.make_train_scenes(cfg.env.scene, scene)
+    env = A.make_train_env(cfg, train_scenes, seed=cfg.seed)
     curriculum = A.make_curriculum(cfg.exploration, env.action_spec.shape[-1])
     actor, qnet = A.make_actor(cfg, env.action_spec, curriculum=curriculum)
     policy, egreedy = A.make_exploration(cfg.exploration, actor, env.action_spec, A.run_scenario(cfg.env).stop_index,
@@ -82,7 +85,8 @@ def build(cfg, run_dir: Path) -> Parts:
     buffer = A.make_replay_buffer(cfg, frames, run_dir, states)
     agent = A.Agent(cfg, loss, target, optim, buffer, frames, qnet, A.buffer_exclude_keys(cfg, qnet), states=states,
                     average=A.make_weight_average(cfg.eval.ema_decay, qnet), multistep=A.make_multistep(cfg.loss))
-    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent, curriculum)
+    return Parts(cfg, scene, env, actor, qnet, egreedy, collector, agent, curriculum,
+                 validation_scenes=A.make_validation_scenes(cfg, scene, train_scenes))
 
 
 def collect(p: Parts, it, frames: int):
@@ -159,7 +163,7 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
     metrics = Metrics(cfg, run_dir, frames if payload else None)
     budget = cfg.train.frames
     n_updates = A.updates_per_batch(cfg)
-    periodic_starts = validation_starts(p, cfg)
+    validation = validation_set(p, cfg)
     next_eval = _next_multiple(frames, cfg.eval.every_frames)
     next_ckpt = _next_multiple(frames, cfg.train.checkpoint_every_frames)
     stop = _Stop()
@@ -199,13 +203,14 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
                     next_eval = _next_multiple(frames, cfg.eval.every_frames)
                     t_eval = time.perf_counter()
                     with p.agent.evaluation_weights():
-                        res = evaluate(cfg, p.actor, p.qnet, p.scene, periodic_starts)
+                        res = validate_on(cfg, p, validation)
                         keep_if_best(p, res, frames)
                     validation_s += time.perf_counter() - t_eval
                     row.update(success_rate=res["success_rate"], mean_final_distance_cm=res["mean_error_cm"],
                                event_rate=res["event_rate"], synops_per_decision=res["synops_exact_per_decision"])
                     last = res
-                    log.info(f"frame {frames}: {res['success_rate']:.1%} of {res['n_starts']} validation starts centred, "
+                    where = f" on {len(validation)} panels" if len(validation) > 1 else ""
+                    log.info(f"frame {frames}: {res['success_rate']:.1%} of {res['n_starts']} validation starts{where} centred, "
                              f"mean error {res['mean_error_cm']:.2f} cm")
                 metrics.log(row)
                 if interrupt_at is not None and frames >= interrupt_at:
@@ -235,16 +240,44 @@ def run(cfg, run_dir: str | Path, interrupt_at: int | None = None) -> dict:
 
 
 def validation_starts(p: Parts, cfg) -> np.ndarray:
-    """The periodic evaluation's starts: uniform over the panel, fixed by the seed, off the grid.
+    """The periodic evaluation's starts on the run's own panel (``p.scene``): uniform over the
+    panel, fixed by the seed, off the grid.
 
     Model selection on them does not look at the grid that the final evaluation reports on.
     """
-    rng = np.random.default_rng([cfg.seed, 12345])
-    w, h = p.scene.size_px
-    starts = np.floor(rng.uniform((0, 0), (w, h), (cfg.eval.periodic_starts, 2))) + 0.5
+    return _uniform_starts(p.scene, cfg.eval.periodic_starts, np.random.default_rng([cfg.seed, 12345]))
+
+
+def _uniform_starts(scene, n: int, rng: np.random.Generator) -> np.ndarray:
+    w, h = scene.size_px
+    starts = np.floor(rng.uniform((0, 0), (w, h), (n, 2))) + 0.5
     # A draw in the last pixel would lie half a px off the panel (x = w - 0.5 > w - 1, see
     # PanelTask.on_panel): half a px inwards instead. The other draws stay as they were.
     return np.minimum(starts, np.array([w, h], dtype=np.float64) - 1.5)
+
+
+def validation_set(p: Parts, cfg) -> list[tuple[object, np.ndarray]]:
+    """``[(scene, starts [n, 2] px)]``: the periodic validation's panels (``p.validation_scenes``)
+    and their starts, ``eval.periodic_starts`` split evenly among them (the first panels take one
+    more where it does not divide), each panel's drawn from a stream of its own."""
+    scenes = p.validation_scenes or [p.scene]
+    if len(scenes) == 1 and scenes[0] is p.scene:
+        return [(p.scene, validation_starts(p, cfg))]
+    k, n = len(scenes), cfg.eval.periodic_starts
+    return [(scene, _uniform_starts(scene, n // k + (i < n % k), np.random.default_rng([cfg.seed, 12345, i])))
+            for i, scene in enumerate(scenes)]
+
+
+def validate_on(cfg, p: Parts, validation: list) -> dict:
+    """The periodic evaluation over ``validation`` (:func:`validation_set`): one panel's
+    :func:`evaluate` result, or the start-weighted mean of its rates and errors over several."""
+    results = [evaluate(cfg, p.actor, p.qnet, scene, starts) for scene, starts in validation]
+    if len(results) == 1:
+        return results[0]
+    n = np.array([r["n_starts"] for r in results], dtype=np.float64)
+    mean = {k: float(np.dot(n, [r[k] for r in results]) / n.sum())
+            for k in ("success_rate", "mean_error_cm", "event_rate", "synops_exact_per_decision")}
+    return {**mean, "n_starts": int(n.sum())}
 
 
 def keep_if_best(p: Parts, res: dict, frames: int) -> None:
