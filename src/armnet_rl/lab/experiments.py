@@ -249,6 +249,13 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 8 plain and 64 decoys panels, 400k frames, uneven light and contrast on half the episodes",
             overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
                                    "train.frames=400000", "env.augment=light", "env.augment_share=0.5")),
+        # Its weights were chosen on decoys-0 alone: chosen on both families' panels instead.
+        Row("ann_plain8_decoys64_light_200k_valmix", "paper_far_ann",
+            "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light and contrast on half the episodes, "
+            "validated on 8 plain and 8 decoys panels",
+            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+                                   "train.frames=200000", "env.augment=light", "env.augment_share=0.5",
+                                   "eval.validation_panels=[plain-0:8,decoys-0:8]", "eval.periodic_starts=512")),
         Row("ann_plain8_light", "paper_far_ann", "far, ANN, trained on 8 plain panels, uneven light and contrast on half the episodes",
             overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]", "env.augment=light", "env.augment_share=0.5")),
     ],
