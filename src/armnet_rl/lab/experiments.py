@@ -259,7 +259,7 @@ SUITES: dict[str, list[Row]] = {
         # The decoys panels alone with the light (ann_decoys64_200k: hard-9 10.62%).
         Row("ann_decoys64_light_200k", "paper_far_ann",
             "far, ANN, trained on 64 decoys panels, 200k frames, uneven light and contrast on half the episodes",
-            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
                                    "env.augment=light", "env.augment_share=0.5")),
         Row("ann_plain8_light", "paper_far_ann", "far, ANN, trained on 8 plain panels, uneven light and contrast on half the episodes",
             overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]", "env.augment=light", "env.augment_share=0.5")),
