@@ -288,7 +288,7 @@ def builtin_panel(
     except ValueError as e:  # an edit the family does not have
         raise ConfigError(str(e)) from None
     target = target_of(width_px, height_px, px_per_cm, seed, style)
-    name = builtin_name(seed, style) + "".join(f"-{e}" for e in ("without", *without) if without)
+    name = builtin_name(seed, style) + _without_suffix(without)
     return PanelScene(image, px_per_cm, target, pad_px, pad_color, name=name)
 
 
@@ -297,8 +297,7 @@ def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cac
                  style: str, without: tuple[str, ...] = ()) -> np.ndarray:
     """The built-in panel's pixels ``[H, W, 3]`` uint8: the cached file memory-mapped, or drawn (and cached)."""
     family = "" if style == "plain" else f"{style}-"
-    edits = "".join(f"-{e}" for e in ("without", *without) if without)
-    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}{edits}"
+    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}{_without_suffix(without)}"
     path = None
     if cache:
         digest = hashlib.sha1(key.encode()).hexdigest()[:10]
@@ -318,6 +317,11 @@ def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cac
 
 
 builtin_panel.cache_clear = _panel_image.cache_clear
+
+
+def _without_suffix(without: tuple[str, ...]) -> str:
+    """``("band", "glare")`` -> ``"-without-band-glare"``; ``()`` -> ``""`` (the panel's name and cache key)."""
+    return "-without-" + "-".join(without) if without else ""
 
 
 def _save_atomic(path: Path, image: np.ndarray) -> None:

@@ -73,7 +73,7 @@ def ablate(argv: list[str]) -> dict:
                          "mean_error_cm": res["mean_error_cm"], "n_starts": int(len(starts))})
         print(f"  without {', '.join(without) or 'nothing':<40} {res['success_rate']:.2%} centred, "
               f"{res['mean_error_cm']:.2f} cm", flush=True)
-        del scene
+        del scene  # before the next variant is drawn: one 100 px/cm panel at a time
     out = {"run": str(run), "panel": own["panel"], "model": cfg.model.kind, "variants": variants}
     write_json(dest / f"ablation_{own['panel']}.json", out)
     out["out"] = str(dest)
