@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data.replay_buffers.checkpointers import StorageCheckpointerBase
 
+from .augment import EXTRA
 from .errors import RunError
 from .files import atomic_dir, save_torch, write_json
 
@@ -226,8 +227,9 @@ def restore(p, payload: dict, run_dir: Path) -> int:
     t = payload["task"]
     task.positions, task.steps, task.grid_cursor = t["positions"].copy(), t["steps"].copy(), t["grid_cursor"]
     task.gains, task.moves = t["gains"].copy(), t["moves"].copy()
-    if task.gains.shape[1] < task.camera.channels + 3:  # saved before the uneven light (no fall-off)
-        task.gains = np.concatenate([task.gains, np.zeros((len(task.gains), 2))], axis=1)
+    missing = task.camera.channels + EXTRA - task.gains.shape[1]
+    if missing > 0:  # saved before the uneven light or the shadow band: none of them
+        task.gains = np.concatenate([task.gains, np.zeros((len(task.gains), missing))], axis=1)
     task.view = t.get("view", task.view).copy()  # each episode's view (varying scenario)
     task.panel = t.get("panel", task.panel).copy()  # each episode's panel (env.scene.panels)
     task.faulty = t.get("faulty", task.faulty).copy()  # whether each episode has the faults (env.augment_share)

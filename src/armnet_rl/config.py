@@ -102,7 +102,7 @@ class EnvConfig:
     # episodes starts within near_start_cm (null: three steps) of the target (armnet_rl.task.RandomStarts).
     near_starts: float = 0.0
     near_start_cm: Optional[float] = None
-    augment: Augment = Augment.none  # camera faults in training: none | faults | light (armnet_rl.augment.PRESETS)
+    augment: Augment = Augment.none  # camera faults in training: none | faults | light | light_band (armnet_rl.augment.PRESETS)
     # The share of training episodes that have them (drawn per episode; the rest see a perfect camera).
     augment_share: float = 1.0
     # paper: the four moves | fine: also four quarter-step moves, success radius 0.75 x the
@@ -251,7 +251,7 @@ class EvalConfig:
     # policy, the learner) is unchanged; so is the controller, which stops at its first reversal.
     avoid_revisits: bool = False
     batch: int = 1024  # starts evaluated together
-    augment: Augment = Augment.none  # camera faults during evaluation: none | faults | light
+    augment: Augment = Augment.none  # camera faults during evaluation: none | faults | light | light_band
     views_cm: List[float] = field(default_factory=list)  # also evaluate on the grid at each of these view sides (cm)
     # Also evaluate on the grid of each of these built-in panels, "STYLE-SEED" or "STYLE-A:B" as
     # env.scene.panels (e.g. [plain-8:11,hard-0]): panels the run did not train on. eval.json's by_panel.
@@ -398,7 +398,7 @@ def validate(cfg: DictConfig | Config) -> None:
     if isinstance(c.env.augment_share, bool) or not (isinstance(c.env.augment_share, (int, float)) and 0 < c.env.augment_share <= 1):
         raise ConfigError(f"env.augment_share={c.env.augment_share!r} is not valid: expected a number in (0, 1]")
     if c.env.augment_share != 1 and c.env.augment == "none":
-        raise ConfigError(f"env.augment_share={c.env.augment_share!r} needs camera faults, env.augment=faults or light "
+        raise ConfigError(f"env.augment_share={c.env.augment_share!r} needs camera faults, env.augment=faults, light or light_band "
                           "(a share of no faults)")
     if not (isinstance(c.env.near_starts, (int, float)) and 0 <= c.env.near_starts <= 1):
         raise ConfigError(f"env.near_starts={c.env.near_starts!r} is not valid: expected a number in [0, 1]")

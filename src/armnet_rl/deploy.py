@@ -235,7 +235,8 @@ class SimulatedCamera:
     gains: np.ndarray = field(default_factory=lambda: neutral_gains(1, 3))
 
     def new_approach(self) -> None:
-        self.gains = draw_gains(self.rng, 1, 3, self.faults)
+        half = 0.5 * self.view_cm * self.arm.scene.px_per_cm
+        self.gains = draw_gains(self.rng, 1, 3, self.faults, centres_px=self.arm.position_px[None], half_view_px=half)
 
     def read(self) -> np.ndarray:
         scene = self.arm.scene
@@ -245,7 +246,8 @@ class SimulatedCamera:
         y0 = int(np.clip(round(self.arm.position_px[1] + scene.pad_px - view / 2), 0, ph - view))
         img = cv2.resize(scene.padded[y0 : y0 + view, x0 : x0 + view], (self.px, self.px), interpolation=cv2.INTER_AREA)
         move = -1 if self.arm.last_move is None else self.arm.last_move
-        chw = apply(img.transpose(2, 0, 1)[None], self.faults, self.gains, np.array([move]), self.rng)
+        chw = apply(img.transpose(2, 0, 1)[None], self.faults, self.gains, np.array([move]), self.rng,
+                    positions_px=np.asarray(self.arm.position_px, dtype=np.float64)[None])
         return np.ascontiguousarray(chw[0].transpose(1, 2, 0))
 
 

@@ -393,6 +393,11 @@ class PanelTask:
                 best = np.minimum(best, np.hypot(p[:, 0] - t[:, 0], p[:, 1] - t[:, 1]))
         return best
 
+    def half_view_px(self) -> np.ndarray:
+        """Half the side of each env's view ``[N]`` (panel px)."""
+        ppc = np.array([s.px_per_cm for s in self.scenes])[self.panel]
+        return 0.5 * self.views_cm[self.view] * ppc
+
     def on_panel(self, positions: np.ndarray) -> np.ndarray:
         w, h = self.scene.size_px
         return (positions[:, 0] >= 0) & (positions[:, 0] <= w - 1) & (positions[:, 1] >= 0) & (positions[:, 1] <= h - 1)
@@ -419,7 +424,7 @@ class PanelTask:
                 obs[at] = self.scene_cameras[k][v].observe(positions[at])
         if not self.faults.any:
             return obs
-        faulted = apply(obs, self.faults, self.gains, self.moves, rng)
+        faulted = apply(obs, self.faults, self.gains, self.moves, rng, positions_px=positions)
         # With faults.share < 1 the approaches without faults keep the perfect camera's frame (the
         # noise is drawn for every env all the same, so the generator's stream is one).
         return faulted if self.faults.share == 1 else np.where(self.faulty[:, None, None, None], faulted, obs)
@@ -484,7 +489,8 @@ class PanelTask:
         if self.revisits is not None:
             self.revisits.reset(mask)
         if self.faults.any:
-            self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults)
+            self.gains[mask] = draw_gains(rng, int(np.sum(mask)), self.camera.channels, self.faults,
+                                          centres_px=starts, half_view_px=self.half_view_px()[mask])
             if self.faults.share < 1:
                 self.faulty[mask] = rng.random(int(np.sum(mask))) < self.faults.share
 

@@ -261,6 +261,17 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 64 decoys panels, 200k frames, uneven light and contrast on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
                                    "env.augment=light", "env.augment_share=0.5")),
+        # What is left on hard-9 after the light is its shadow band (ablation of seed 1: 100.00%
+        # without it): the same with a shadow band fixed on the panel in the augmentation.
+        Row("ann_decoys64_light_band_200k", "paper_far_ann",
+            "far, ANN, trained on 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5")),
+        Row("ann_plain8_decoys64_light_band_200k", "paper_far_ann",
+            "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on "
+            "half the episodes",
+            overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[plain-0:8,decoys-0:64]",
+                                   "train.frames=200000", "env.augment=light_band", "env.augment_share=0.5")),
         Row("ann_plain8_light", "paper_far_ann", "far, ANN, trained on 8 plain panels, uneven light and contrast on half the episodes",
             overrides=_HELD_OUT + ("env.scene.panels=[plain-0:8]", "env.augment=light", "env.augment_share=0.5")),
     ],
