@@ -96,7 +96,7 @@ def test_a_shadow_band_is_fixed_on_the_panel_and_moves_through_the_frame_with_th
     depth, angle, offset, width, half = g[:, 6:11].T
     assert 0 <= depth.min() < 0.02 and 0.38 < depth.max() <= 0.4 and (half == 100.0).all()
     assert (np.abs(starts[:, 0] * np.cos(angle) + starts[:, 1] * np.sin(angle) - offset) <= 150.0).all()
-    assert 25.0 <= width.min() and width.max() <= 150.0
+    assert 10.0 <= width.min() < 15.0 and 95.0 < width.max() <= 100.0
     with pytest.raises(ValueError, match="needs centres_px and half_view_px"):
         draw_gains(rng, 2, 3, PRESETS["light_band"])
     with pytest.raises(ValueError, match="apply needs the frames' positions_px"):

@@ -38,8 +38,9 @@ class CameraFaults:
         shadow: a shadow band, once per approach: a straight band fixed on the panel (it moves
             through the frame as the camera moves), darker at its middle by ``u`` drawn in
             ``[0, shadow]``, falling off as a Gaussian ``exp(-(d / width)^2)`` of the distance ``d``
-            from its middle line; width 0.25-1.5 half-views, in any direction, its middle line
-            within 1.5 half-views of the approach's start.
+            from its middle line; width 0.1-1.0 half-views (2-20 cm in the far view; the hard
+            family's band is about 4 cm), in any direction, its middle line within 1.5
+            half-views of the approach's start.
         noise: Gaussian noise std in grey levels, every frame.
         position_jitter_cm: std of the view centre's error (cm), every frame.
         share: the share of approaches (episodes) that have these faults, drawn at each
@@ -112,7 +113,7 @@ def draw_gains(rng: np.random.Generator, n: int, channels: int, faults: CameraFa
         depth, angle = rng.uniform(0.0, faults.shadow, n), rng.uniform(0.0, np.pi, n)
         normal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
         offset = np.sum(np.asarray(centres_px, dtype=np.float64) * normal, axis=1) + rng.uniform(-1.5, 1.5, n) * half
-        band = np.stack([depth, angle, offset, rng.uniform(0.25, 1.5, n) * half, half], axis=1)
+        band = np.stack([depth, angle, offset, rng.uniform(0.1, 1.0, n) * half, half], axis=1)
     return np.concatenate([wb * ex, ct, light, band], axis=1)
 
 
