@@ -11,7 +11,7 @@ from conftest import fails_in_process
 
 def test_ablation_of_a_shipped_policy_on_a_hard_panel(tmp_path, monkeypatch, capsys):
     # Two of the eight variants (each draws a panel at 100 px/cm, 5 s), at 20 px/cm, 16 starts, in this process.
-    monkeypatch.setattr(ablate, "VARIANTS", ((), HARD_EDITS))
+    monkeypatch.setattr(ablate, "VARIANTS", {"hard": ((), HARD_EDITS)})
     assert ablate_main(["run=pretrained/far_ann", "panel=hard-9", "eval.starts=16", "env.scene.px_per_cm=20",
                         f"out={tmp_path}"]) == 0
     d = json.loads((tmp_path / "ablation_hard-9.json").read_text())
@@ -24,7 +24,7 @@ def test_ablation_of_a_shipped_policy_on_a_hard_panel(tmp_path, monkeypatch, cap
 
 
 def test_bad_input_is_one_line_and_exit_2(capsys):
-    for argv, match in [(["run=pretrained/far_ann", "panel=plain-3"], "panel='plain-3' is not a hard panel"),
+    for argv, match in [(["run=pretrained/far_ann", "panel=plain-3"], "panel='plain-3' has no edits to leave out: expected hard-SEED or decoys-SEED"),
                         (["run=pretrained/far_ann"], "missing panel=hard-SEED"),
                         (["panel=hard-9"], "missing run=PATH"),
                         (["run=/nonexistent/run", "panel=hard-9"], "is not a directory")]:

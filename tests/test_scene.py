@@ -213,5 +213,12 @@ def test_a_hard_panel_can_leave_out_each_of_its_edits_and_keep_the_rest():
     with pytest.raises(ConfigError, match=r"without=\['shadow'\] is not a set of the hard family's edits: expected a "
                                           "subset of look_alikes, contrast, falloff, band, glare"):
         builtin_panel(**kw, without=("shadow",))
-    with pytest.raises(ConfigError, match="with style='hard' \\(got style='plain'\\)"):
+    with pytest.raises(ConfigError, match="not a set of the plain family's edits: expected a subset of nothing"):
         builtin_panel(**{**kw, "style": "plain"}, without=("band",))
+    with pytest.raises(ConfigError, match="not a set of the decoys family's edits: expected a subset of look_alikes"):
+        builtin_panel(**{**kw, "style": "decoys"}, without=("band",))
+    # The decoys family's look-alikes go, and nothing else.
+    decoys = builtin_panel(**{**kw, "style": "decoys"})
+    bare = builtin_panel(**{**kw, "style": "decoys"}, without=("look_alikes",))
+    assert _look_alikes(decoys, 0.6) == 3 and _look_alikes(bare, 0.6) == 0 and bare.target_px == decoys.target_px
+    assert 0 < (np.abs(bare.image.astype(int) - decoys.image).max(axis=2) > 0).mean() < 0.15

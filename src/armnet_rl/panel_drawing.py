@@ -27,13 +27,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["STYLES", "HARD_EDITS", "draw_panel", "target_of"]
+__all__ = ["STYLES", "EDITS", "HARD_EDITS", "draw_panel", "target_of"]
 
 STYLES = ("plain", "hard", "decoys")
 # The hard family's edits of a drawn panel, each of which ``draw_panel(..., without=...)`` can leave
 # out (to tell which of them fails a policy: ``armnet_rl.lab.ablate``). Its place of the target is
 # not one: the layout is drawn around it.
 HARD_EDITS = ("look_alikes", "contrast", "falloff", "band", "glare")
+# Each family's edits of the plain layout that can be left out; the decoys family's look-alikes
+# alone (its target's place is the layout's, not an edit).
+EDITS = {"plain": (), "hard": HARD_EDITS, "decoys": ("look_alikes",)}
 
 
 def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
@@ -72,14 +75,13 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain",
     The layout gives every region a look of its own (rows differ in device type and colour;
     the left and right halves differ in content), so that a 20 cm or 40 cm view tells the
     policy where it is, as a real panel does. ``style="hard"``: see the module's docstring.
-    ``without``: hard-family edits (:data:`HARD_EDITS`) to leave out, the rest of the panel drawn
+    ``without``: the family's edits (:data:`EDITS`) to leave out, the rest of the panel drawn
     bit for bit as with them (where the falloff goes, the plain family's soft light stays).
     """
     _check_style(style)
-    unknown = [e for e in without if e not in HARD_EDITS]
-    if unknown or (without and style != "hard"):
-        raise ValueError(f"without={list(without)!r} is not a set of the hard family's edits: expected a subset of "
-                         f"{', '.join(HARD_EDITS)} with style='hard' (got style={style!r})")
+    if any(e not in EDITS[style] for e in without):
+        raise ValueError(f"without={list(without)!r} is not a set of the {style} family's edits: expected a subset of "
+                         f"{', '.join(EDITS[style]) or 'nothing (it has none)'}")
     rng = np.random.default_rng(seed)
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _PLATE
@@ -184,7 +186,8 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain",
         d = rng.uniform(18.0, 30.0)
         sides = [x for x in (tx - d, tx + d) if inner_x0 + 5.0 <= x <= inner_x1 - 5.0]
         top_x = sides[int(rng.integers(len(sides)))] if sides else float(np.clip(tx - d, inner_x0 + 5.0, inner_x1 - 5.0))
-        _look_alikes(img, [(top_x, ty)], row_top, inner_x0, inner_x1, H, P, rng)
+        if "look_alikes" not in without:  # (the last numbers of the family's own stream)
+            _look_alikes(img, [(top_x, ty)], row_top, inner_x0, inner_x1, H, P, rng)
     # Row blocks bound the float32 working memory to a few hundred MB.
     noise_rng = np.random.default_rng([seed, 1])
     block = 512

@@ -272,8 +272,9 @@ def builtin_panel(
         style: the family, ``"plain"`` (the paper's setting), ``"hard"`` (look-alike parts,
             low contrast, uneven light, the target near the edge) or ``"decoys"`` (plain with
             look-alike parts); :mod:`armnet_rl.panel_drawing`.
-        without: the hard family's edits to leave out (``panel_drawing.HARD_EDITS``; an ablation,
-            ``armnet_rl.lab.ablate``), named ``builtin-hard-9-without-band-glare``.
+        without: the family's edits to leave out (``panel_drawing.EDITS``: the hard family's five,
+            the decoys family's look-alikes; an ablation, ``armnet_rl.lab.ablate``), named
+            ``builtin-hard-9-without-band-glare``.
     """
     if style not in STYLES:
         raise ConfigError(f"style={style!r} is not a panel family: expected one of {', '.join(STYLES)}")

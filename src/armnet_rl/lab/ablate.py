@@ -1,7 +1,8 @@
-"""Which of a held-out hard panel's edits fails a policy: ``python -m armnet_rl.lab.ablate run=PATH panel=hard-9``.
+"""Which of a held-out panel's edits fails a policy: ``python -m armnet_rl.lab.ablate run=PATH panel=hard-9``.
 
     python -m armnet_rl.lab.ablate run=outputs/experiments/panels/ann_plain8/s0 panel=hard-9
     python -m armnet_rl.lab.ablate run=... panel=hard-8 eval.starts=500
+    python -m armnet_rl.lab.ablate run=... panel=decoys-64
 
 A hard panel (``armnet_rl.panel_drawing``) is a plain-family layout with the target near the
 right edge and five edits: look-alike thermostats, halved contrast, a light fall-off across the
@@ -11,7 +12,9 @@ as it is, with each edit left out in turn, with the three light edits left out t
 with all five left out (the rest of the panel is drawn bit for bit as with them), and writes
 ``ablation_<panel>.json`` into the run directory (or ``out=DIR``): per variant the edits left
 out, success rate, mean error (cm) and the starts' count. An edit whose removal brings the
-success rate back is what the policy cannot cope with. Bad input exits with code 2.
+success rate back is what the policy cannot cope with. A decoys panel has one edit, its three
+look-alikes: with and without them tells whether a policy needs them there, as a plain panel
+(which has none) would show. Bad input exits with code 2.
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ from ..errors import ConfigError
 from ..evaluation import evaluate, select_starts
 from ..files import write_json
 from ..overrides import help_text, split_args
-from ..panel_drawing import HARD_EDITS
+from ..panel_drawing import EDITS, HARD_EDITS
 from ..reevaluate import load_run, trained_weights
 from ..scene import builtin_panel
 from ..task import grid_starts
@@ -36,8 +39,8 @@ from ..task import grid_starts
 __all__ = ["LIGHT", "VARIANTS", "ablate", "main"]
 
 LIGHT = ("falloff", "band", "glare")
-# The edits each variant leaves out: none, each alone, the light, all.
-VARIANTS = ((), *((e,) for e in HARD_EDITS), LIGHT, HARD_EDITS)
+# The edits each variant leaves out, per family: none, each alone, (the hard family's) the light, all.
+VARIANTS = {"hard": ((), *((e,) for e in HARD_EDITS), LIGHT, HARD_EDITS), "decoys": ((), EDITS["decoys"])}
 OWN = {"run": None, "panel": None, "out": None}
 
 
@@ -46,10 +49,10 @@ def ablate(argv: list[str]) -> dict:
     if own["run"] is None:
         raise ConfigError("missing run=PATH: the run directory to evaluate")
     if own["panel"] is None:
-        raise ConfigError("missing panel=hard-SEED: the hard panel whose edits to leave out (e.g. panel=hard-9)")
+        raise ConfigError("missing panel=hard-SEED: the panel whose edits to leave out (e.g. panel=hard-9, decoys-64)")
     style, seed = parse_panel(own["panel"])
-    if style != "hard":
-        raise ConfigError(f"panel={own['panel']!r} is not a hard panel: expected hard-SEED (only the hard family has edits)")
+    if style not in VARIANTS:
+        raise ConfigError(f"panel={own['panel']!r} has no edits to leave out: expected hard-SEED or decoys-SEED")
     run = Path(own["run"])
     dest = Path(own["out"]) if own["out"] else run
     cfg, payload = load_run(run, overrides)
@@ -58,7 +61,7 @@ def ablate(argv: list[str]) -> dict:
     scenario = A.run_scenario(cfg.env)
     actor = qnet = None
     variants = []
-    for without in VARIANTS:
+    for without in VARIANTS[style]:
         # Not cached on disk: eight variants of one panel would take 0.9 GB there.
         scene = builtin_panel(seed=seed, style=style, without=without, cache=False, **extra)
         scene = scene if s.px_per_cm is None else scene.rescaled(s.px_per_cm)
@@ -82,7 +85,7 @@ def ablate(argv: list[str]) -> dict:
 
 def main(argv: list[str]) -> int:
     if any(a in ("-h", "--help") for a in argv):
-        print(help_text("python -m armnet_rl.lab.ablate", {"run": "PATH", "panel": "hard-SEED",
+        print(help_text("python -m armnet_rl.lab.ablate", {"run": "PATH", "panel": "hard-SEED|decoys-SEED",
                                                         "out": "DIR (default: the run directory)"}))
         return 0
     tune_malloc()
