@@ -274,6 +274,11 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
+        # 128 panels: plain 84-92% and hard 95-100% on both seeds (64: 62-95%, 79-100%); 256.
+        Row("ann_decoys256_light_band_200k", "paper_far_ann",
+            "far, ANN, trained on 256 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
+            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:256]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5")),
         Row("ann_plain8_decoys64_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on "
             "half the episodes",
