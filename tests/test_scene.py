@@ -1,12 +1,17 @@
 """The panel scene: built-in panel and user photos."""
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
+from armnet_rl import panel_drawing
+from armnet_rl import scene as scene_module
 from armnet_rl.errors import ConfigError
-from armnet_rl.scene import PanelScene, builtin_panel, read_image
+from armnet_rl.scene import DRAWING_DIGEST, PanelScene, builtin_panel, read_image
 
 
 def test_builtin_panel_has_paper_size_and_target_at_top_centre(full_scene):
@@ -28,6 +33,22 @@ def test_same_seed_same_scene_other_seed_other_scene(tmp_path):
     builtin_panel.cache_clear()
     d = builtin_panel(seed=3, width_px=680, height_px=540, px_per_cm=10.0, cache_dir=tmp_path)
     assert np.array_equal(a.image, d.image)
+
+
+def test_a_changed_drawing_is_drawn_anew_not_read_from_the_cache(tmp_path, monkeypatch):
+    # The cache's names hold the drawing code's digest: after a change to panel_drawing.py the
+    # panel comes from the new drawing, not from the file the old one left.
+    kw = dict(seed=3, width_px=680, height_px=540, px_per_cm=10.0, cache_dir=tmp_path, style="decoys")
+    old = builtin_panel(**kw)
+    assert DRAWING_DIGEST == hashlib.sha1(Path(panel_drawing.__file__).read_bytes()).hexdigest()[:10]
+    assert [p.name.split("-")[1] for p in tmp_path.glob("panel-*.npy")] == [DRAWING_DIGEST]
+    changed = np.zeros_like(old.image)
+    monkeypatch.setattr(scene_module, "DRAWING_DIGEST", "0123456789")
+    monkeypatch.setattr(scene_module, "draw_panel", lambda *a, **k: (changed, None))
+    builtin_panel.cache_clear()
+    new = builtin_panel(**kw)
+    assert np.array_equal(new.image, changed) and len(list(tmp_path.glob("panel-*.npy"))) == 2
+    builtin_panel.cache_clear()
 
 
 def test_panel_is_textured_at_every_scale_the_policy_sees(full_scene):

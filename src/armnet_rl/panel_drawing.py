@@ -2,7 +2,7 @@
 
 :func:`draw_panel` draws it for a seed at any size and scale (px/cm), and :func:`target_of` gives
 the thermostat's centre (px) without drawing. :func:`armnet_rl.scene.builtin_panel` caches the
-drawing on disk; bump ``scene.GENERATOR_VERSION`` when the drawing changes.
+drawing on disk under a name that holds this file's digest, so that a change here draws anew.
 
 Three families (``style``), each a panel per seed:
 

@@ -25,12 +25,15 @@ import yaml
 
 from .errors import ConfigError, MissingFileError
 from .files import atomic_path
+from . import panel_drawing as _drawing
 from .panel_drawing import STYLES, draw_panel, target_of
 
 __all__ = ["PanelScene", "builtin_name", "builtin_panel", "default_cache_dir", "read_image"]
 
-#: Bump when the drawing code changes, so that stale cached panels are not reused.
-GENERATOR_VERSION = 1
+#: The drawing code's digest names every cached panel: any change to ``panel_drawing.py`` draws
+#: the panels anew instead of serving stale ones. (A version number bumped by hand was once
+#: forgotten when the decoys family changed, and ten of its panels came from the old drawing.)
+DRAWING_DIGEST = hashlib.sha1(Path(_drawing.__file__).read_bytes()).hexdigest()[:10]
 DEFAULT_PAD_PX = 2000
 DEFAULT_PAD_COLOR = (40, 40, 40)
 
@@ -298,7 +301,7 @@ def _panel_image(seed: int, width_px: int, height_px: int, px_per_cm: float, cac
                  style: str, without: tuple[str, ...] = ()) -> np.ndarray:
     """The built-in panel's pixels ``[H, W, 3]`` uint8: the cached file memory-mapped, or drawn (and cached)."""
     family = "" if style == "plain" else f"{style}-"
-    key = f"v{GENERATOR_VERSION}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}{_without_suffix(without)}"
+    key = f"{DRAWING_DIGEST}-{family}s{seed}-{width_px}x{height_px}-{px_per_cm:g}{_without_suffix(without)}"
     path = None
     if cache:
         digest = hashlib.sha1(key.encode()).hexdigest()[:10]
