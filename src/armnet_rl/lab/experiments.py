@@ -267,14 +267,13 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
-        # With 64 panels it centres its own panels whose target sits near the middle (decoys-21,
-        # 40, 52: 96.65-99.59%) and not unseen ones (decoys-69, 77: 78.81, 67.62%), as plain
-        # panels (the target at the middle): twice the panels.
+        # Twice the panels. (Added when decoys-0..9 came from a stale cache, whose lesson the plain
+        # panels' misses were: on the right panels 64 already centre them, results/panels_fixed/.)
         Row("ann_decoys128_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
-        # 128 panels: plain 84-92% and hard 95-100% on both seeds (64: 62-95%, 79-100%); 256.
+        # 256 panels (run only on the stale decoys-0..9: results/panels_band/).
         Row("ann_decoys256_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 256 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:256]", "train.frames=200000",
