@@ -271,7 +271,7 @@ SUITES: dict[str, list[Row]] = {
         # panels' misses were: on the right panels 64 already centre them, results/panels_fixed/.)
         Row("ann_decoys128_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
-            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
         # 256 panels (run only on the stale decoys-0..9: results/panels_band/).
         Row("ann_decoys256_light_band_200k", "paper_far_ann",
