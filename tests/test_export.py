@@ -314,6 +314,8 @@ def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
         export_netx(ArmNet("ann", dense_activation="relu"), tmp_path / "x.h5")
     with pytest.raises(ValueError, match="got 'tanh'"):
         netx_reference(ArmNet("sigma_delta"))
+    with pytest.raises(ValueError, match=r"local contrast normalisation \(model.local_norm_px=9\) is not possible"):
+        export_netx(ArmNet("sigma_delta", dense_activation="relu", local_norm_px=9), tmp_path / "x.h5")
     assert not (tmp_path / "x.h5").exists()
 
 

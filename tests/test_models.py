@@ -3,7 +3,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from armnet_rl.models import ArmNet
+from armnet_rl.models import LOCAL_NORM_EPS, ArmNet, local_contrast_norm
 from armnet_rl.sdnn import ActivityCounter
 
 
@@ -58,6 +58,41 @@ def test_uint8_frames_are_normalised_to_unit_range():
     net = ArmNet("ann")
     frames = sliding_frames()
     torch.testing.assert_close(net(frames)[0], net(frames.float() / 255)[0])
+
+
+def test_local_contrast_norm_divides_out_contrast_exposure_and_a_shadow():
+    """A frame dimmed to 0.4x contrast around a grey, under a shadow across it, is normalised to
+    the frame itself up to the floor LOCAL_NORM_EPS puts under the local deviation."""
+    frames = sliding_frames(B=2, T=1, dtype=torch.float32)[:, 0] * 0.8 + 0.1
+    ramp = torch.linspace(1.0, 0.6, 40).view(1, 1, 1, 40)  # light falling off by 40% across the frame
+    dim = (0.4 * (frames - 0.5) + 0.5) * ramp
+    plain, dimmed = local_contrast_norm(frames, 9), local_contrast_norm(dim, 9)
+    # They agree to what the floor (here 2/255 against a local deviation of about 0.05) and the
+    # ramp's slope inside a 9 px window leave: 9% on average. Frames standardised as a whole
+    # (contrast and exposure divided out, not the light across them) differ by 64%.
+    def rel(a, b):
+        return float((a - b).abs().mean() / a.abs().mean())
+    assert rel(plain, dimmed) < 0.12 and (plain - dimmed).abs().max() < 0.25 * plain.abs().max()
+    whole = [(x - x.mean(dim=(1, 2, 3), keepdim=True)) / x.std(dim=(1, 2, 3), keepdim=True) for x in (frames, dim)]
+    assert rel(*whole) > 0.3
+    flat = torch.full((1, 3, 40, 40), 0.5)
+    flat[..., 20, 20] += 1 / 255  # one grey level on a flat frame stays below the size of an edge
+    assert local_contrast_norm(flat, 9).abs().max() < 1 / 255 / LOCAL_NORM_EPS + 1e-6
+
+
+def test_an_armnet_with_local_norm_gives_a_dimmed_frame_its_q_and_both_kinds_agree():
+    ann, sd = pair(0.0, local_norm_px=9)
+    frames = sliding_frames(dtype=torch.float32) * 0.8 + 0.1
+    dim = 0.5 * (frames - 0.5) + 0.45
+    q, q_dim = ann(frames)[0], ann(dim)[0]
+    assert (q - q_dim).abs().max() < 0.05 * q.abs().max()
+    plain = ArmNet("ann")
+    plain.load_state_dict(ann.state_dict())
+    # (what the norm takes away: 22% without it, 2% with it)
+    assert (plain(frames)[0] - plain(dim)[0]).abs().max() > 0.15 * q.abs().max()
+    torch.testing.assert_close(sd(frames)[0], q, atol=1e-5, rtol=1e-4)  # one definition: threshold 0 is the ANN
+    with pytest.raises(ValueError, match=r"local_norm_px must be null or an odd number of px from 3 to image_size=40, got 8"):
+        ArmNet("ann", local_norm_px=8)
 
 
 def test_state_carries_across_calls_and_the_state_has_the_declared_shapes():

@@ -181,6 +181,8 @@ def bad_files(tmp_path):
         ("ok.png", "ok.yaml", ["env.step_cm=-2"], "env.step_cm=-2"),
         ("ok.png", "ok.yaml", ["model.threshold=-0.5"], "model.threshold=-0.5"),
         ("ok.png", "ok.yaml", ["env.obs_size=0"], "env.obs_size=0"),
+        ("ok.png", "ok.yaml", ["model.local_norm_px=8"],
+         "model.local_norm_px=8 is not valid: expected null or an odd number of px from 3 to env.obs_size=40"),
         ("ok.png", "ok.yaml", ["device=abacus"], "device='abacus' is not valid"),
         ("ok.png", "ok.yaml", ["exploration.coarse_frames=1000"],
          "exploration.coarse_frames=1000 is not valid with env.actions=paper: expected env.actions=fine"),

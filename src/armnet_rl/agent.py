@@ -248,7 +248,7 @@ def make_run_qnet(cfg, seq: str, n_actions: int, weights: dict | None = None):
         dense_activation=m.dense_activation, quantize_weights=m.quantize_weights, netx_value_scale=m.netx_value_scale,
         motion_compensation=m.motion_compensation, move_px=move_px(cfg.env) if m.motion_compensation else 4,
         # The stored-state learner keeps the references, not running sums that older weights summed.
-        reference_state=stores_state(cfg),
+        reference_state=stores_state(cfg), local_norm_px=m.local_norm_px,
     )
     if weights is not None:
         try:

@@ -149,6 +149,10 @@ class ModelConfig:
     # camera's move before the next frame, so that only the revealed strip sends events
     # (armnet_rl.models). Assumes the camera moves by the commanded whole number of pixels.
     motion_compensation: bool = False
+    # Local contrast normalisation of each frame before the first layer (beyond the paper;
+    # armnet_rl.models.local_contrast_norm), over K x K px (an odd K, e.g. 9): the frame's
+    # contrast, exposure and uneven light divide out. null: the paper's pixels / 255.
+    local_norm_px: Optional[int] = None
 
 
 @dataclass
@@ -392,6 +396,10 @@ def validate(cfg: DictConfig | Config) -> None:
     _positive(c.model.input_threshold, "model.input_threshold", allow_zero=True)
     if c.model.input_levels is not None:
         _positive(c.model.input_levels, "model.input_levels", allow_zero=True)
+    k = c.model.local_norm_px
+    if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 3 or k % 2 == 0 or k > c.env.obs_size):
+        raise ConfigError(f"model.local_norm_px={k!r} is not valid: expected null or an odd number of px from 3 to "
+                          f"env.obs_size={c.env.obs_size}")
     _positive(c.optim.weight_decay, "optim.weight_decay", allow_zero=True)
     _positive(c.loss.synops_weight, "loss.synops_weight", allow_zero=True)
     _positive(c.buffer.frame_reserve, "buffer.frame_reserve", allow_zero=True)

@@ -73,6 +73,10 @@ def _check_netx(net: ArmNet) -> None:
         raise ConfigError("netx export of a motion-compensated ArmNet (model.motion_compensation=true) is not possible: "
                          "netx's neurons cannot shift their delta references and sums by the camera's move; the chip "
                          "would need a per-move state shift (a 4/2/1 px roll of each conv layer's state) before each frame")
+    if net.local_norm_px is not None:
+        raise ConfigError(f"netx export of an ArmNet with local contrast normalisation (model.local_norm_px="
+                          f"{net.local_norm_px}) is not possible: netx's input layer takes the camera's grey levels, "
+                          "and the normalisation's division by a local standard deviation has no netx block")
 
 
 def _threshold(delta) -> float:

@@ -25,6 +25,14 @@ so only the revealed strip and what truly changed send events. conv3's reference
 dense layer, is not shifted: a dense layer has no geometry to shift. With threshold 0 the network
 still computes exactly the ANN on every frame; it assumes a camera that moves by the commanded
 amount (when it does not, the deltas send the difference, at a cost in events).
+
+``local_norm_px=K`` (beyond the paper): before the first layer, each pixel less the mean of its
+``K x K`` neighbourhood, over that neighbourhood's standard deviation (:func:`local_contrast_norm`).
+A frame's contrast, exposure and light falling across it (a dim, hazy or unevenly lit panel)
+then divide out, where without it the network has to learn each of them from augmentation. The
+input layer then sees values of about -3..3 (its threshold is in those units), and a camera move
+changes the normalised frame where it changes the frame plus ``K // 2`` px around that. The netx
+export refuses it: the chip's input layer takes the camera's grey levels.
 """
 from __future__ import annotations
 
@@ -46,6 +54,23 @@ DENSE_ACTIVATIONS = ("tanh", "relu")
 SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
 #: The netx scaling's input factor: the network sees pixels p / 255; the file, grey levels p.
 INPUT_SCALE = 255.0
+#: Added to the local standard deviation of :func:`local_contrast_norm` (pixels in [0, 1]): texture
+#: of 2 grey levels or less stays small instead of being blown up to the size of an edge.
+LOCAL_NORM_EPS = 2.0 / 255.0
+
+
+def local_contrast_norm(x: Tensor, size: int) -> Tensor:
+    """Local contrast normalisation of frames ``[N, C, H, W]`` (pixels in [0, 1]): each pixel less
+    the mean of its ``size x size`` neighbourhood (per channel), over the neighbourhood's standard
+    deviation (the channels' variances averaged, so colour stays) plus :data:`LOCAL_NORM_EPS`. At
+    the border the neighbourhood is the part inside the frame. Invariant to ``a * x + b`` where the
+    local deviation is well above ``LOCAL_NORM_EPS / a``, and so, nearly, to light that varies
+    slowly across ``size`` px."""
+    pad = size // 2
+    mean = F.avg_pool2d(x, size, stride=1, padding=pad, count_include_pad=False)
+    square = F.avg_pool2d(x * x, size, stride=1, padding=pad, count_include_pad=False)
+    var = (square - mean * mean).mean(dim=1, keepdim=True).clamp_min(0.0)
+    return (x - mean) / (var.sqrt() + LOCAL_NORM_EPS)
 
 
 def _synapse(layer, x: Tensor, weight: Tensor) -> Tensor:
@@ -91,6 +116,8 @@ class ArmNet(nn.Module):
             With ``dense_activation="relu"`` the exported file then computes this network.
         netx_value_scale: the netx file's largest value scale (:meth:`netx_factors`), which the
             export and ``quantize_weights`` share: lower it when the states overflow 24 bits.
+        local_norm_px: ``None`` (the paper: pixels / 255) or an odd size ``K`` (px, 3 to
+            ``image_size``): frames go through :func:`local_contrast_norm` over ``K x K`` first.
 
     ``forward(frames, state=None, reset=None, *, counter=None) -> (q, new_state)``:
 
@@ -130,6 +157,7 @@ class ArmNet(nn.Module):
         motion_compensation: bool = False,
         move_px: int = 4,
         reference_state: bool = False,
+        local_norm_px: int | None = None,
     ):
         super().__init__()
         if kind not in KINDS:
@@ -148,6 +176,11 @@ class ArmNet(nn.Module):
             raise ConfigError(f"in_channels must be >= 1, got {in_channels!r}")
         if image_size < 15:  # the smallest frame that leaves the last conv a 1 x 1 output
             raise ConfigError(f"image_size must be >= 15 for ArmNet's three unpadded convs, got {image_size!r}")
+        if local_norm_px is not None and (isinstance(local_norm_px, bool) or not isinstance(local_norm_px, int)
+                                          or local_norm_px < 3 or local_norm_px % 2 == 0 or local_norm_px > image_size):
+            raise ConfigError(f"local_norm_px must be null or an odd number of px from 3 to image_size={image_size}, "
+                              f"got {local_norm_px!r}")
+        self.local_norm_px = local_norm_px
         self.kind = kind
         self.in_channels = in_channels
         self.image_size = image_size
@@ -318,10 +351,12 @@ class ArmNet(nn.Module):
         if frames.ndim != 5 or tuple(frames.shape[2:]) != expected:
             raise ValueError(f"frames must be [B, T, {expected[0]}, {expected[1]}, {expected[2]}], got shape {tuple(frames.shape)}")
         if frames.dtype == torch.uint8:
-            return frames.float() / 255.0
-        if not frames.is_floating_point():
+            frames = frames.float() / 255.0
+        elif not frames.is_floating_point():
             raise ValueError(f"frames must be uint8 or floating point, got {frames.dtype}")
-        return frames
+        if self.local_norm_px is None:
+            return frames
+        return local_contrast_norm(frames.flatten(0, 1), self.local_norm_px).unflatten(0, frames.shape[:2])
 
     def forward(
         self,

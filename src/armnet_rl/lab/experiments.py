@@ -273,6 +273,15 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
+        # The light divided out by the network instead of learnt from augmentation alone: local
+        # contrast normalisation of each frame over 9 x 9 px (model.local_norm_px). On the right
+        # panels the 64-panel row's misses were one hard panel per seed, which the ablation named
+        # the halved contrast (seed 1) or the shadow band (seed 0).
+        Row("ann_decoys64_light_band_lcn9_200k", "paper_far_ann",
+            "far, ANN with local contrast normalisation (9 px), trained on 64 decoys panels, 200k frames, uneven light, "
+            "contrast and a shadow band on half the episodes",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5", "model.local_norm_px=9")),
         # 256 panels (run only on the stale decoys-0..9: results/panels_band/).
         Row("ann_decoys256_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 256 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
