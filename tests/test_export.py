@@ -23,10 +23,11 @@ from armnet_rl.task import PanelTask, scenario_from
 SYNAPSES = ("conv1", "conv2", "conv3", "dense1", "output")
 
 
-def test_onnx_export_matches_pytorch(tmp_path):
+@pytest.mark.parametrize("local_norm_px", [None, 9])
+def test_onnx_export_matches_pytorch(tmp_path, local_norm_px):
     pytest.importorskip("onnx")
     torch.manual_seed(0)
-    net = ArmNet("ann")
+    net = ArmNet("ann", local_norm_px=local_norm_px)
     path = export_onnx(net, tmp_path / "armnet.onnx")
     frames = np.random.default_rng(0).integers(0, 256, (5, 3, 40, 40), dtype=np.uint8)
     res = check_onnx(path, net, frames)

@@ -569,3 +569,10 @@ def test_the_input_threshold_can_be_given_in_grey_levels():
     qnet = A.make_run_qnet(cfg, "fixed", 4)
     assert qnet.net.layers["input"].delta.threshold == pytest.approx(4 / 255)
     assert A.make_run_qnet(make_cfg(), "fixed", 4).net.layers["input"].delta.threshold == pytest.approx(0.5 / 255)
+
+
+def test_local_contrast_normalisation_reaches_the_network_from_the_config():
+    from armnet_rl import agent as A
+
+    assert A.make_run_qnet(make_cfg("model=ann", "model.local_norm_px=9"), "fixed", 4).net.local_norm_px == 9
+    assert A.make_run_qnet(make_cfg(), "fixed", 4).net.local_norm_px is None  # the paper's input by default
