@@ -196,7 +196,9 @@ def test_the_hard_family_brings_look_alikes_low_contrast_and_a_target_near_the_e
     assert hard.image.std() < 0.7 * plain.image.std()  # halved contrast
 
 
-@pytest.mark.parametrize("seed", [3, 9])
+# Seeds 6 and 19 put the target 14.8 and 14.9 cm from the left edge, where the fan grille was
+# drawn over it until the grille gave way (it hid the thermostat on 14 of decoys-0..63).
+@pytest.mark.parametrize("seed", [3, 6, 9, 19])
 def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(seed):
     kw = dict(seed=seed, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
     plain, decoys = builtin_panel(**kw), builtin_panel(**kw, style="decoys")
@@ -210,6 +212,12 @@ def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(s
     # One of them in the top zone, 18-30 cm beside the target; the other two below it, on the rows.
     assert sorted(abs(dy) < 0.5 and 18 <= abs(dx) <= 30 for dx, dy in places) == [False, False, True]
     assert decoys.image.std() > 0.9 * plain.image.std()  # the plain family's contrast
+    # The target is the plain panel's thermostat, whole: nothing is drawn over it (a grille over
+    # it correlated 0.004; the same box under other noise, 0.999).
+    def box(scene):  # its 9 x 9 cm inside, grey
+        px, py = (int(v) for v in scene.target_px)
+        return cv2.cvtColor(scene.image, cv2.COLOR_RGB2GRAY)[py - 90:py + 90, px - 90:px + 90].astype(np.float32).ravel()
+    assert np.corrcoef(box(decoys), box(plain))[0, 1] > 0.99
 
 
 def test_an_unknown_panel_family_is_refused():

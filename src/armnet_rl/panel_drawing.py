@@ -120,7 +120,11 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain",
     duct_y = ty + 7.0
     _duct(img, P(inner_x0), P(duct_y), P(inner_x1), P(duct_y + 4.0), P, horizontal=True)
     _thermostat(img, tx, ty, P, rng)
-    _grille(img, P(inner_x0 + 3), P(ty - 5.5), P(inner_x0 + 15), P(ty + 5.5), P)
+    # The fan grille at the left gives way to a thermostat near the left edge (the decoys family
+    # puts one there): it ends 1.5 cm before the box, and is left out when less than 3 cm is left.
+    grille_x1 = min(inner_x0 + 15, tx - 6.5)
+    if grille_x1 - (inner_x0 + 3) >= 3.0:
+        _grille(img, P(inner_x0 + 3), P(ty - 5.5), P(grille_x1), P(ty + 5.5), P)
     _terminals(img, tx + 9.0, ty - 2.0, inner_x1 - 2.0, 6.0, P, rng, palette=[(60, 90, 200), (120, 120, 120)])
     _label(img, tx - 5.0, ty - 7.5, "THERMOSTAT TH1", P, scale_cm=0.9)
     _warning(img, tx - 14.0, ty - 3.0, 5.0, P)
