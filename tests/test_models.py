@@ -80,6 +80,17 @@ def test_local_contrast_norm_divides_out_contrast_exposure_and_a_shadow():
     assert local_contrast_norm(flat, 9).abs().max() < 1 / 255 / LOCAL_NORM_EPS + 1e-6
 
 
+@pytest.mark.parametrize("channels, size", [(3, 9), (1, 3), (3, 39)])
+def test_local_contrast_norm_is_its_definition_over_the_window_inside_the_frame(channels, size):
+    """The separable box sums against the square window of avg_pool2d, border pixels included."""
+    x = torch.rand(4, channels, 40, 40)
+    pad = size // 2
+    mean = F.avg_pool2d(x, size, stride=1, padding=pad, count_include_pad=False)
+    square = F.avg_pool2d(x * x, size, stride=1, padding=pad, count_include_pad=False)
+    std = (square - mean * mean).mean(dim=1, keepdim=True).clamp_min(0.0).sqrt()
+    torch.testing.assert_close(local_contrast_norm(x, size), (x - mean) / (std + LOCAL_NORM_EPS), atol=1e-4, rtol=1e-4)
+
+
 def test_an_armnet_with_local_norm_gives_a_dimmed_frame_its_q_and_both_kinds_agree():
     ann, sd = pair(0.0, local_norm_px=9)
     frames = sliding_frames(dtype=torch.float32) * 0.8 + 0.1
