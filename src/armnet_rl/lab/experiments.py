@@ -269,6 +269,8 @@ SUITES: dict[str, list[Row]] = {
                                    "env.augment=light_band", "env.augment_share=0.5")),
         # Twice the panels. (Added when decoys-0..9 came from a stale cache, whose lesson the plain
         # panels' misses were: on the right panels 64 already centre them, results/panels_fixed/.)
+        # With the grille off the targets (2ee1733), its three seeds centre every held-out panel
+        # at 100.00% with eval.avoid_revisits=true, not greedy (results/panels_grille/).
         Row("ann_decoys128_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
