@@ -30,7 +30,7 @@ amount (when it does not, the deltas send the difference, at a cost in events).
 ``K x K`` neighbourhood, over that neighbourhood's standard deviation (:func:`local_contrast_norm`).
 A frame's contrast, exposure and light falling across it (a dim, hazy or unevenly lit panel)
 then divide out, where without it the network has to learn each of them from augmentation. The
-input layer then sees values of about -3..3 (its threshold is in those units), and a camera move
+input layer then sees values mostly within -3..3 (its threshold is in those units), and a camera move
 changes the normalised frame where it changes the frame plus ``K // 2`` px around that. The netx
 export refuses it: the chip's input layer takes the camera's grey levels.
 """

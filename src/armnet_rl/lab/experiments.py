@@ -276,9 +276,10 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
         # The light divided out by the network instead of learnt from augmentation alone: local
-        # contrast normalisation of each frame over 9 x 9 px (model.local_norm_px). On the right
-        # panels the 64-panel row's misses were one hard panel per seed, which the ablation named
-        # the halved contrast (seed 1) or the shadow band (seed 0).
+        # contrast normalisation of each frame over 9 x 9 px (model.local_norm_px), against the
+        # 64-panel row's misses, which the ablation named the halved contrast (seed 1) or the
+        # shadow band (seed 0). Run on the panels of before the grille's fix, as that row was: no
+        # clear gain (results/panels_lcn/).
         Row("ann_decoys64_light_band_lcn9_200k", "paper_far_ann",
             "far, ANN with local contrast normalisation (9 px), trained on 64 decoys panels, 200k frames, uneven light, "
             "contrast and a shadow band on half the episodes",
