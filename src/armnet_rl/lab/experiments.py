@@ -275,6 +275,15 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
+        # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
+        # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
+        # the weights apart.
+        Row("ann_decoys64_light_band_200k_valunseen", "paper_far_ann",
+            "far, ANN, trained on 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
+            "episodes, validated on 8 unseen decoys panels",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5",
+                                   "eval.validation_panels=[decoys-200:208]", "eval.periodic_starts=512")),
         # The light divided out by the network instead of learnt from augmentation alone: local
         # contrast normalisation of each frame over 9 x 9 px (model.local_norm_px), against the
         # 64-panel row's misses, which the ablation named the halved contrast (seed 1) or the
