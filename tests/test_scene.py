@@ -197,7 +197,7 @@ def test_the_hard_family_brings_look_alikes_low_contrast_and_a_target_near_the_e
 
 
 # Seeds 6 and 19 put the target 14.8 and 14.9 cm from the left edge, where the fan grille was
-# drawn over it until the grille gave way (it hid the thermostat on 14 of decoys-0..63).
+# drawn over it until the grille gave way (it covered the thermostat of 20 of decoys-0..63, 3 wholly).
 @pytest.mark.parametrize("seed", [3, 6, 9, 19])
 def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(seed):
     kw = dict(seed=seed, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
