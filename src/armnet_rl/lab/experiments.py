@@ -275,6 +275,13 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5")),
+        # The greedy misses of that row are loops in view of the target (results/panels_grille/
+        # diagnosis/): the detour cost, which turned the views ANN's loops into 100% greedy, on it.
+        Row("ann_decoys128_light_band_detour_200k", "paper_far_ann",
+            "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
+            "episodes, detour cost 1",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5", "env.detour_cost=1.0")),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
