@@ -98,6 +98,62 @@ def test_the_protocol_reports_each_start_s_moves_and_how_many_were_the_steepest(
     assert res["final_distance_cm"][0] == pytest.approx(np.hypot(2.0, 7.0))
 
 
+def _scripted(ctl, ranks):
+    """Make ``ctl``'s network give, at its i-th step, Q-values that rank the actions ``ranks[i]``
+    best first (the others below), whatever the frame."""
+    qs = iter(ranks)
+
+    def step(obs, move):
+        order = next(qs)
+        q = np.full(ctl.scenario.n_actions, -10.0)
+        q[list(order)] = -np.arange(len(order), dtype=float)
+        return q
+
+    ctl._dense_step = step
+
+
+U, D, L, R, STOP = 0, 1, 2, 3, 4
+
+
+def test_the_memory_of_the_points_visited_replaces_a_move_back_and_keeps_the_undo_as_centred():
+    """avoid_revisits: the greedy move to a point the approach has been to gives way to the best
+    move to a new one; the start may be come back to once; undoing the last move still ends the
+    approach as centred (the paper's game has no other sign of it)."""
+    cfg = make_cfg("model=ann", "seq=variable")
+    ranks = [[U], [R], [D], [L], [U, R, L, D], [R]]
+    ctl = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=True)
+    _scripted(ctl, ranks)
+    with_memory = [ctl.step(_frames(1)[0]) for _ in ranks]
+    ctl = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=False)
+    _scripted(ctl, ranks)
+    greedy = [ctl.step(_frames(1)[0]) for _ in ranks[:5]]
+    # U R D L goes round a square back to the start; then U (visited) and R (visited) give way to L.
+    assert [d.action for d in with_memory] == [U, R, D, L, L, R]
+    assert [d.revisit_avoided for d in with_memory] == [False] * 4 + [True, False]
+    assert with_memory[-1].centred and not any(d.centred for d in with_memory[:-1])
+    # Without the memory the same Q-values go round again.
+    assert [d.action for d in greedy] == [U, R, D, L, U] and not any(d.revisit_avoided for d in greedy)
+
+
+def test_with_the_stop_action_the_memory_replaces_an_undo_too():
+    """With env.stop_action the stop is the policy's sign of centred: an undo is a move back like
+    any other, and the memory replaces it (the start excepted, once), where without the memory it
+    ends the approach."""
+    cfg = make_cfg("model=ann", "seq=variable", "env.stop_action=true")
+    ranks = [[U], [D], [U, R], [STOP]]
+    ctl = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=True)
+    _scripted(ctl, ranks)
+    d = [ctl.step(_frames(1)[0]) for _ in ranks]
+    assert [x.action for x in d] == [U, D, R, STOP] and [x.revisit_avoided for x in d] == [False, False, True, False]
+    assert [x.centred for x in d] == [False, False, False, True] and d[-1].step_cm == 0.0
+    ctl.reset()  # a new approach forgets the points
+    _scripted(ctl, [[U], [R], [D], [L], [U, D]])
+    assert [ctl.step(_frames(1)[0]).action for _ in range(5)] == [U, R, D, L, D]
+    greedy = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=False)
+    _scripted(greedy, ranks)
+    assert [greedy.step(_frames(1)[0]).centred for _ in range(2)] == [False, True]
+
+
 def test_bgr_frames_are_converted(trained_run):
     rgb = _frames(1)[0]
     a = ArmController(trained_run).preprocess(rgb)
@@ -167,6 +223,11 @@ def test_robot_protocol_and_cli(trained_run, small_scene, capsys):
     assert other["seed"] == 3 and other["clean"] == report["clean"] and other["with_faults"] != report["with_faults"]
     assert json.loads((trained_run / "robot_protocol.json").read_text()) == report
     assert (trained_run / "robot_protocol_seed3.png").is_file()
+    # With the memory of the points visited: its own files, and how many moves it replaced.
+    assert deploy_main([f"run={trained_run}", "starts=4", "eval.avoid_revisits=true"]) == 0
+    memory = json.loads((trained_run / "robot_protocol_revisits.json").read_text())
+    assert memory["avoid_revisits"] is True and all(isinstance(n, int) for n in memory["revisits_avoided"].values())
+    assert json.loads((trained_run / "robot_protocol.json").read_text()) == report
     r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", "run=/nonexistent"], cwd=ROOT, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 2 and "not a directory" in r.stderr and r.stderr.count("\n") == 1, r.stderr
@@ -190,6 +251,8 @@ def test_controller_latency_bench_runs_the_shipped_policies_in_closed_loop():
 def test_controller_engine_is_checked():
     with pytest.raises(ValueError, match="engine must be one of"):
         ArmController.from_weights(make_cfg("model=sigma_delta"), None, engine="fast")
+    with pytest.raises(ValueError, match="avoid_revisits must be True, False or None"):
+        ArmController.from_weights(make_cfg("model=ann"), None, avoid_revisits="yes")
     with pytest.raises(ValueError, match="sigma-delta network on the CPU"):
         ArmController.from_weights(make_cfg("model=ann"), None, engine="events")
     assert ArmController.from_weights(make_cfg("model=ann"), None).engine == "dense"

@@ -34,6 +34,7 @@ from .overrides import help_text, split_args
 from .reevaluate import load_run, trained_weights
 from .scene import PanelScene
 from .sdnn import NO_MOVE
+from .task import Revisits
 
 __all__ = ["Arm", "ArmController", "Camera", "Decision", "SimulatedArm", "SimulatedCamera", "run_protocol"]
 
@@ -71,6 +72,9 @@ class Decision:
     done: bool  # centred, or the step limit reached
     direction: int = 0  # 0 up, 1 down, 2 left, 3 right: what Arm.move takes
     step_cm: float = 0.0  # how far to move: the run's step, or its fine step for actions 4-7
+    # The memory of the points visited (avoid_revisits) replaced the greedy action, which led back
+    # to a point this approach had been to; ``q_values`` are still the network's.
+    revisit_avoided: bool = False
 
 
 class ArmController:
@@ -81,6 +85,15 @@ class ArmController:
         max_steps: decisions per approach (the paper used 10 on the robot).
         bgr: frames come in OpenCV's BGR order (default RGB).
 
+        avoid_revisits: a memory of the points visited (beyond the paper; ``eval.avoid_revisits``,
+            :class:`armnet_rl.task.Revisits`): a move that leads back to a point this approach has
+            been to is replaced by the best move that leads somewhere new, as the grid evaluation
+            with ``eval.avoid_revisits=true`` plays. Without the stop action, undoing the last move
+            still means centred (the paper's rule, the controller's only sign of it), so a loop of
+            two points ends the approach as before and the memory breaks the longer loops; with
+            the stop action (``env.stop_action``) the stop alone means centred and an undo is
+            replaced too. The points are the sums of the commanded moves, so the arm's sway
+            changes nothing. None (default): the run's ``eval.avoid_revisits`` (with ``overrides``).
         engine: how the network runs. ``"events"``: event-driven (:mod:`armnet_rl.events`, numpy,
             sigma-delta on the CPU only): only the events' synapses are computed, so a frame
             costs in proportion to what changed. ``"dense"``: the PyTorch network, every layer
@@ -94,21 +107,25 @@ class ArmController:
     """
 
     def __init__(self, run: str | Path, max_steps: int = 10, bgr: bool = False, device: str = "cpu",
-                 engine: str = "auto", overrides: list[str] | None = None):
+                 engine: str = "auto", overrides: list[str] | None = None, avoid_revisits: bool | None = None):
         cfg, payload = load_run(Path(run), overrides)
-        self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device, engine)
+        self._setup(cfg, trained_weights(Path(run), cfg, payload), max_steps, bgr, device, engine, avoid_revisits)
 
     @classmethod
     def from_weights(cls, cfg, weights: dict | None, max_steps: int = 10, bgr: bool = False,
-                     device: str = "cpu", engine: str = "auto") -> "ArmController":
+                     device: str = "cpu", engine: str = "auto", avoid_revisits: bool | None = None) -> "ArmController":
         """A controller from a config and an ArmNet ``state_dict`` (None: untrained, for benchmarks)."""
         self = cls.__new__(cls)
-        self._setup(cfg, weights, max_steps, bgr, device, engine)
+        self._setup(cfg, weights, max_steps, bgr, device, engine, avoid_revisits)
         return self
 
-    def _setup(self, cfg, weights, max_steps, bgr, device, engine) -> None:
+    def _setup(self, cfg, weights, max_steps, bgr, device, engine, avoid_revisits) -> None:
         if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
             raise ConfigError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        if avoid_revisits is None:
+            avoid_revisits = cfg.eval.avoid_revisits
+        if not isinstance(avoid_revisits, bool):
+            raise ConfigError(f"avoid_revisits must be True, False or None (the run's eval.avoid_revisits), got {avoid_revisits!r}")
         if engine not in ENGINES:
             raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
         self.cfg = cfg
@@ -130,6 +147,7 @@ class ArmController:
         self.events = EventDrivenArmNet(self.qnet.net) if engine == "events" else None
         # The variable mode's reset rule in training (SigmaDeltaQNet.max_len; None: never).
         self.max_len = self.qnet.max_len if sigma_delta else None
+        self.revisits = Revisits(1, self.scenario) if avoid_revisits else None
         self.reset()
 
     def reset(self) -> None:
@@ -137,6 +155,8 @@ class ArmController:
         self._start_state()
         self.steps = 0
         self.last_action: int | None = None
+        if self.revisits is not None:
+            self.revisits.reset(np.ones(1, bool))
 
     def _start_state(self) -> None:
         self.state = None
@@ -177,9 +197,22 @@ class ArmController:
         stop = action == self.scenario.stop_index
         centred = stop or (last is not None and not stopped and last // 4 == action // 4
                            and opposite[last % 4] == action % 4)
+        avoided = False
+        if self.revisits is not None and self.scenario.stop_action:
+            centred = stop  # the policy says so itself: an undo is a loop like any other
+        if self.revisits is not None and not centred:
+            # The greedy move leads back to a point visited before: the best move to a new point instead.
+            free = self.revisits.unvisited()[0]
+            if not free[action]:
+                action, avoided = int(np.where(free, q, -np.inf).argmax()), True
+                stop = action == self.scenario.stop_index
+                centred = stop
+            if not centred:
+                self.revisits.record(np.array([action]))
         self.last_action = action
         return Decision(action, q, centred, self.steps, centred or self.steps >= self.max_steps,
-                        direction=0 if stop else action % 4, step_cm=self.scenario.action_step_cm(action))
+                        direction=0 if stop else action % 4, step_cm=self.scenario.action_step_cm(action),
+                        revisit_avoided=avoided)
 
     @torch.no_grad()
     def _dense_step(self, obs: np.ndarray, move: int) -> np.ndarray:
@@ -307,7 +340,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
     scenario = run_scenario(controller.cfg.env)
     rng = np.random.default_rng(seed)
     steps_cm = [scenario.step_cm] + ([scenario.fine_step_cm] if scenario.fine_step_cm is not None else [])
-    finals, paths, moves, closer, steepest = [], [], [], [], []
+    finals, paths, moves, closer, steepest, avoided = [], [], [], [], [], 0
     for start in starts:
         arm = SimulatedArm(scene, np.asarray(start, dtype=np.float64), rng=rng, **(ARM_ERRORS if faults else {}))
         cam = SimulatedCamera(arm, scenario.view_cm, rng=rng, faults=PRESETS["faults" if faults else "none"])
@@ -316,6 +349,7 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
         path, letters = [arm.position_px.copy()], ""
         while True:
             d = controller.step(cam.read())
+            avoided += d.revisit_avoided
             if d.centred:
                 break
             # Where the commanded move takes the view, against the other moves from the same point.
@@ -335,14 +369,15 @@ def run_protocol(controller: ArmController, scene: PanelScene, starts: np.ndarra
     return {"mean_final_distance_cm": float(np.mean(finals)), "final_distance_cm": finals, "paths": paths,
             "mean_reach_limit_cm": float(np.mean(limit)), "reach_limit_cm": limit,
             "moves": moves, "moves_closer": float(np.mean(closer)) if closer else None,
-            "moves_steepest": float(np.mean(steepest)) if steepest else None}
+            "moves_steepest": float(np.mean(steepest)) if steepest else None, "revisits_avoided": avoided}
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m armnet_rl.deploy run=PATH [starts=8] [max_steps=10] [seed=0] [overrides]``:
     the robot protocol in simulation (``seed``: the generator of the camera faults and the arm's
     sway), written to ``robot_protocol.json`` and ``.png`` (``robot_protocol_seed<seed>.*`` for
-    another seed than 0)."""
+    another seed than 0; ``eval.avoid_revisits=true``: with the memory of the points visited,
+    ``robot_protocol_revisits.*``, and the number of moves it replaced)."""
     argv = sys.argv[1:] if argv is None else argv
     own = {"run": None, "starts": 8, "max_steps": 10, "seed": 0}
     if any(a in ("-h", "--help") for a in argv):
@@ -364,14 +399,18 @@ def main(argv: list[str] | None = None) -> int:
         res = run_protocol(controller, scene, starts, faults, seed)
         out["with_faults" if faults else "clean"] = res
     run = Path(args["run"])
-    # Another faults seed writes beside the default's, so that several can be compared.
-    name = "robot_protocol" if seed == 0 else f"robot_protocol_seed{seed}"
+    # Another faults seed, or the memory of the points visited, writes beside the default's, so
+    # that several can be compared.
+    name = ("robot_protocol" if seed == 0 else f"robot_protocol_seed{seed}") + ("_revisits" if controller.revisits else "")
     _plot(scene, starts, out, run / f"{name}.png")
     keep = ("mean_final_distance_cm", "final_distance_cm", "moves", "moves_closer", "moves_steepest")
     report = {k: {key: v[key] for key in keep} for k, v in out.items()}
     report.update(starts=len(starts), max_steps=max_steps, paper_mean_final_distance_cm=3.4,
                   mean_reach_limit_cm=out["clean"]["mean_reach_limit_cm"], reach_limit_cm=out["clean"]["reach_limit_cm"])
     report["seed"] = seed
+    if controller.revisits is not None:
+        report["avoid_revisits"] = True  # not the network's greedy policy alone: see ArmController
+        report["revisits_avoided"] = {k: v["revisits_avoided"] for k, v in out.items()}
     write_json(run / f"{name}.json", report)
     print(f"clean camera: {report['clean']['mean_final_distance_cm']:.2f} cm, with faults: "
           f"{report['with_faults']['mean_final_distance_cm']:.2f} cm mean final distance over {len(starts)} starts "
