@@ -135,23 +135,21 @@ def test_the_memory_of_the_points_visited_replaces_a_move_back_and_keeps_the_und
     assert [d.action for d in greedy] == [U, R, D, L, U] and not any(d.revisit_avoided for d in greedy)
 
 
-def test_with_the_stop_action_the_memory_replaces_an_undo_too():
-    """With env.stop_action the stop is the policy's sign of centred: an undo is a move back like
-    any other, and the memory replaces it (the start excepted, once), where without the memory it
-    ends the approach."""
+def test_with_the_stop_action_the_memory_keeps_the_undo_as_centred_and_the_stop_as_a_free_choice():
+    """With env.stop_action an undo still ends the approach (a policy that passed the point to
+    stop on wants back to it); a move back into a longer loop gives way to the next-best action,
+    the stop included; a new approach forgets the points."""
     cfg = make_cfg("model=ann", "seq=variable", "env.stop_action=true")
-    ranks = [[U], [D], [U, R], [STOP]]
     ctl = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=True)
+    _scripted(ctl, [[U], [D]])
+    d = [ctl.step(_frames(1)[0]) for _ in range(2)]
+    assert [x.centred for x in d] == [False, True] and not d[1].revisit_avoided
+    ctl.reset()
+    ranks = [[U], [R], [D], [L], [U, STOP, R]]
     _scripted(ctl, ranks)
     d = [ctl.step(_frames(1)[0]) for _ in ranks]
-    assert [x.action for x in d] == [U, D, R, STOP] and [x.revisit_avoided for x in d] == [False, False, True, False]
-    assert [x.centred for x in d] == [False, False, False, True] and d[-1].step_cm == 0.0
-    ctl.reset()  # a new approach forgets the points
-    _scripted(ctl, [[U], [R], [D], [L], [U, D]])
-    assert [ctl.step(_frames(1)[0]).action for _ in range(5)] == [U, R, D, L, D]
-    greedy = ArmController.from_weights(cfg, None, max_steps=20, avoid_revisits=False)
-    _scripted(greedy, ranks)
-    assert [greedy.step(_frames(1)[0]).centred for _ in range(2)] == [False, True]
+    assert [x.action for x in d] == [U, R, D, L, STOP] and d[-1].revisit_avoided and d[-1].centred and d[-1].done
+    assert d[-1].step_cm == 0.0 and not any(x.centred for x in d[:-1])
 
 
 def test_bgr_frames_are_converted(trained_run):

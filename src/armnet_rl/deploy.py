@@ -88,12 +88,13 @@ class ArmController:
         avoid_revisits: a memory of the points visited (beyond the paper; ``eval.avoid_revisits``,
             :class:`armnet_rl.task.Revisits`): a move that leads back to a point this approach has
             been to is replaced by the best move that leads somewhere new, as the grid evaluation
-            with ``eval.avoid_revisits=true`` plays. Without the stop action, undoing the last move
-            still means centred (the paper's rule, the controller's only sign of it), so a loop of
-            two points ends the approach as before and the memory breaks the longer loops; with
-            the stop action (``env.stop_action``) the stop alone means centred and an undo is
-            replaced too. The points are the sums of the commanded moves, so the arm's sway
-            changes nothing. None (default): the run's ``eval.avoid_revisits`` (with ``overrides``).
+            with ``eval.avoid_revisits=true`` plays, with one difference: undoing the last move
+            still means centred, as without the memory, so a loop of two points ends the approach
+            and the memory breaks the longer loops. (Replacing the undo too lost approaches of a
+            policy trained with the stop action under arm drift: the point it wanted back to was
+            the one to stop on, README, On the robot.) The points are the sums of the commanded
+            moves: a memory of where the arm was told to go, not of where it went. None
+            (default): the run's ``eval.avoid_revisits`` (with ``overrides``).
         engine: how the network runs. ``"events"``: event-driven (:mod:`armnet_rl.events`, numpy,
             sigma-delta on the CPU only): only the events' synapses are computed, so a frame
             costs in proportion to what changed. ``"dense"``: the PyTorch network, every layer
@@ -198,8 +199,6 @@ class ArmController:
         centred = stop or (last is not None and not stopped and last // 4 == action // 4
                            and opposite[last % 4] == action % 4)
         avoided = False
-        if self.revisits is not None and self.scenario.stop_action:
-            centred = stop  # the policy says so itself: an undo is a loop like any other
         if self.revisits is not None and not centred:
             # The greedy move leads back to a point visited before: the best move to a new point instead.
             free = self.revisits.unvisited()[0]

@@ -546,7 +546,9 @@ class Revisits:
     The start is the exception until the episode first comes back to it: a start inside the
     success radius must still move (the paper's game), and its way to success is a move out and
     straight back. Any other point an episode has been to lies outside the radius (it did not end
-    there), so coming back to it can never succeed.
+    there), so coming back to it can never succeed; with the stop action (``Scenario.stop_action``)
+    that no longer holds, since an episode may pass the point to stop on, and the memory keeps it
+    from coming back (``ArmController`` lets an undo end the approach instead).
 
     Args: ``num_envs``; ``scenario`` (its action set and longest episode).
     """
