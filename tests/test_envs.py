@@ -419,12 +419,32 @@ def test_one_panel_draws_no_panel_numbers():
     assert np.array_equal(one.np_random.random(4), listed.np_random.random(4))
 
 
-def test_panels_of_other_sizes_or_near_starts_are_refused():
+def test_panels_of_other_sizes_are_refused():
     small = builtin_panel(seed=1, width_px=680, height_px=540, px_per_cm=10.0, pad_px=200)
     with pytest.raises(ConfigError, match="must share one size and scale"):
         PanelCenteringVectorEnv(4, "far", _panels(0) + [small])
-    with pytest.raises(ConfigError, match="near starts .* need one panel"):
-        PanelCenteringVectorEnv(4, "far", _panels(0, 1), start=RandomStarts(0.25))
+
+
+def test_near_starts_on_several_panels_lie_near_each_episode_s_own_target():
+    """Each episode's panel is drawn before its start, so that half the starts fall in the box
+    around that panel's own target, at the rate one panel has, and every start lies outside the
+    success radius of every target."""
+    panels = _panels(6, 8, 10, style="decoys")  # the targets 14.9, 29.2 and 50.4 cm from the left
+    targets = np.array([p.target_px for p in panels])
+    assert np.diff(np.sort(targets[:, 0])).min() > 2 * 6.0 * 20  # the boxes (half-side 6 cm) apart
+    env = PanelCenteringVectorEnv(200, "far", panels, start=RandomStarts(0.5, 6.0))
+    own, other, n = 0, 0, 0
+    for seed in range(10):
+        env.reset(seed=seed)
+        t = env.task
+        inside = np.all(np.abs(t.positions[:, None, :] - targets[None]) <= 6.0 * 20, axis=2)  # [N, P]
+        own += inside[np.arange(200), t.panel].sum()
+        other += (inside.sum(1) - inside[np.arange(200), t.panel]).sum()
+        n += 200
+        assert (np.hypot(*(t.positions[:, None, :] - targets[None]).transpose(2, 0, 1)) / 20.0 >= 3.0).all()
+        assert set(t.panel.tolist()) == {0, 1, 2}
+    uniform = (2 * 6.0 * 20) ** 2 / (1360 * 1080)  # a uniform start's chance to be in one box
+    assert abs(own / n - (0.5 + 0.5 * uniform)) < 0.04 and other / n < 0.5 * 2 * uniform + 0.02
 
 
 def test_render_shows_the_episodes_own_panel():

@@ -99,7 +99,8 @@ class EnvConfig:
     final_reward_scale: Optional[float] = None
     success_reward: Optional[float] = None  # None: 10, the bonus for entering the success radius
     # Training starts (not the paper's; 0: uniform over the panel, as the paper): this fraction of
-    # episodes starts within near_start_cm (null: three steps) of the target (armnet_rl.task.RandomStarts).
+    # episodes starts within near_start_cm (null: three steps) of the target, on several panels of
+    # each episode's own (armnet_rl.task.RandomStarts).
     near_starts: float = 0.0
     near_start_cm: Optional[float] = None
     augment: Augment = Augment.none  # camera faults in training: none | faults | light | light_band (armnet_rl.augment.PRESETS)

@@ -90,10 +90,9 @@ class PanelCenteringEnv(_TaskViews, gym.Env):
             self.task.grid_cursor = 0  # a seeded reset is reproducible: the grid walk starts again
         options = options or {}
         if "start_px" in options:
-            start = np.asarray(options["start_px"], dtype=np.float64).reshape(1, 2)
+            self.task.reset(np.ones(1, bool), np.asarray(options["start_px"], dtype=np.float64).reshape(1, 2), self.np_random)
         else:
-            start = self.task.draw_starts(1, self.np_random)
-        self.task.reset(np.ones(1, bool), start, self.np_random)
+            self.task.reset_drawn(np.ones(1, bool), self.np_random)
         return self.task.observe(self.np_random)[0], _unbatch(self.task.info())
 
     def step(self, action):
@@ -164,9 +163,9 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
                 starts = starts[mask]
             if len(starts) != mask.sum():
                 raise ValueError(f"start_px must have {int(mask.sum())} rows (one per env reset), got {len(starts)}")
+            self.task.reset(mask, starts, self.np_random)
         else:
-            starts = self.task.draw_starts(int(mask.sum()), self.np_random)
-        self.task.reset(mask, starts, self.np_random)
+            self.task.reset_drawn(mask, self.np_random)
         if self._obs is not None and not mask.all() and not self.task.faults.any:
             # A partial reset moves only the masked envs: the others' views are their last ones
             # (what TorchRL keeps for them anyway). Rendering only the moved ones halves the camera's
@@ -188,7 +187,7 @@ class PanelCenteringVectorEnv(_TaskViews, gym.vector.VectorEnv):
             final_info = {k: v.copy() for k, v in info.items()}
             for i in np.flatnonzero(ended):
                 final_obs[i] = obs[i]
-            self.task.reset(ended, self.task.draw_starts(int(ended.sum()), self.np_random), self.np_random)
+            self.task.reset_drawn(ended, self.np_random)
             obs, info = self.task.observe(self.np_random), self.task.info()
             self._obs = obs
             info.update(final_obs=final_obs, _final_obs=ended, final_info=final_info, _final_info=ended)

@@ -296,8 +296,6 @@ class PanelTask:
             if not (isinstance(camera, (list, tuple)) and len(camera) == len(scenes)):
                 raise ConfigError(f"{len(scenes)} panels need one list of cameras each")
             self.scene_cameras = [list(c) if isinstance(c, (list, tuple)) else [c] for c in camera]
-            if isinstance(start, RandomStarts) and start.near_fraction > 0:
-                raise ConfigError("near starts (env.near_starts > 0) need one panel: its target is where they are drawn")
         else:
             self.scene_cameras = [list(camera) if isinstance(camera, (list, tuple)) else [camera]]
         scene = scenes[0]
@@ -443,9 +441,11 @@ class PanelTask:
         } | ({} if self.revisits is None else {"unvisited": self.revisits.unvisited()})
 
     # ---------------------------------------------------------------- transitions
-    def draw_starts(self, count: int, rng: np.random.Generator) -> np.ndarray:
+    def draw_starts(self, count: int, rng: np.random.Generator, panels: np.ndarray | None = None) -> np.ndarray:
         """``count`` starts ``[count, 2]`` px: the next grid points in order, or random ones as
-        :class:`RandomStarts` says (outside the success radius)."""
+        :class:`RandomStarts` says (outside the success radius of every panel's target).
+        ``panels`` ``[count]``: each start's panel, around whose target a near start is drawn
+        (default: the first panel's)."""
         if self.start == "grid":
             starts = self.grid_starts if self.start_list is None else self.start_list
             idx = (self.grid_cursor + np.arange(count)) % len(starts)
@@ -457,7 +457,8 @@ class PanelTask:
         if near.near_fraction > 0:
             # (Only then: the paper's runs draw exactly the random numbers they always drew.)
             half = self.scene.cm_to_px(near.near_cm) if near.near_cm is not None else 3 * self.view_step_px.max()
-            box_lo, box_hi = np.maximum(self.target - half, 0.0), np.minimum(self.target + half + 1, hi)
+            target = self.target if panels is None else self.targets[panels]  # [2] or [count, 2]
+            box_lo, box_hi = np.maximum(target - half, 0.0), np.minimum(target + half + 1, hi)
             pick = rng.random(count) < near.near_fraction
             lo = np.where(pick[:, None], box_lo, lo)
             hi = np.where(pick[:, None], box_hi, hi)
@@ -471,17 +472,32 @@ class PanelTask:
             todo = todo[self.distance_px(out[todo]) < self.view_radius_px.max()]
         return out
 
-    def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None) -> None:
+    def reset_drawn(self, mask: np.ndarray, rng: np.random.Generator) -> None:
+        """Start new episodes where ``mask`` is True at starts drawn here (:meth:`draw_starts`).
+        Near starts on several panels draw each episode's panel first, so that a near start lies
+        near its own panel's target; otherwise the starts come first, as they always did."""
+        n = int(np.sum(mask))
+        if self.start == "random" and len(self.scenes) > 1 and self.random_starts.near_fraction > 0:
+            panels = rng.integers(0, len(self.scenes), n)
+            self.reset(mask, self.draw_starts(n, rng, panels), rng, panels)
+        else:
+            self.reset(mask, self.draw_starts(n, rng), rng)
+
+    def reset(self, mask: np.ndarray, starts: np.ndarray, rng: np.random.Generator | None = None,
+              panels: np.ndarray | None = None) -> None:
         """Start new episodes where ``mask`` is True; with several views or panels, ``rng`` draws
-        each one's view, then its panel."""
+        each one's view, then its panel (``panels`` ``[mask.sum()]``: the panels, drawn already)."""
         if len(self.views_cm) > 1:
             if rng is None:
                 raise ValueError("a scenario with views_cm draws a view per episode: reset needs an rng")
             self.view[mask] = rng.integers(0, len(self.views_cm), int(np.sum(mask)))
         if len(self.scenes) > 1:
-            if rng is None:
+            if panels is not None:
+                self.panel[mask] = panels
+            elif rng is None:
                 raise ValueError("a task on several panels draws one per episode: reset needs an rng")
-            self.panel[mask] = rng.integers(0, len(self.scenes), int(np.sum(mask)))
+            else:
+                self.panel[mask] = rng.integers(0, len(self.scenes), int(np.sum(mask)))
         self.positions[mask] = starts
         self.steps[mask] = 0
         self.moves[mask] = -1

@@ -282,6 +282,14 @@ SUITES: dict[str, list[Row]] = {
             "episodes, detour cost 1",
             SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
                                    "env.augment=light_band", "env.augment_share=0.5", "env.detour_cost=1.0")),
+        # Those loops sit in the strip between the target and the panel's top edge (diagnosis of
+        # 128 panels' seed 2 on hard-8 and on the unseen decoys-240), where uniform starts seldom
+        # put an episode: a quarter of the episodes start within three steps of the target.
+        Row("ann_decoys128_light_band_near_200k", "paper_far_ann",
+            "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
+            "episodes, a quarter of the episodes started within three steps of the target",
+            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
+                                   "env.augment=light_band", "env.augment_share=0.5", "env.near_starts=0.25")),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
