@@ -68,6 +68,15 @@ _STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
 _L1 = ("loss.synops_weight=0.25", "model.learnable_threshold=true")
 _STOP = ("env.stop_action=true", "buffer.alpha=0.6", "train.frames=80000")
 _HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
+
+
+def _decoys_band(n: int) -> tuple[str, ...]:
+    """The decoys rows' recipe: ``n`` decoys panels (decoys-0..n-1), 200k frames, uneven light,
+    contrast and a shadow band on half the episodes (``env.augment=light_band``)."""
+    return _HELD_OUT + ("env.scene.style=decoys", f"env.scene.panels=[decoys-0:{n}]", "train.frames=200000",
+                        "env.augment=light_band", "env.augment_share=0.5")
+
+
 SUITES: dict[str, list[Row]] = {
     "paper": [
         Row("far_fixed_sd", "paper_far", "far 40 cm, fixed 5 frames, sigma-delta", SEEDS, (0.995, 1.6)),
@@ -265,40 +274,34 @@ SUITES: dict[str, list[Row]] = {
         # without it): the same with a shadow band fixed on the panel in the augmentation.
         Row("ann_decoys64_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5")),
+            SEEDS, overrides=_decoys_band(64)),
         # Twice the panels. (Added when decoys-0..9 came from a stale cache, whose lesson the plain
         # panels' misses were: on the right panels 64 already centre them, results/panels_fixed/.)
         # With the grille off the targets (2ee1733), its three seeds centre every held-out panel
         # at 100.00% with eval.avoid_revisits=true, not greedy (results/panels_grille/).
         Row("ann_decoys128_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5")),
+            SEEDS, overrides=_decoys_band(128)),
         # The greedy misses of that row are loops in view of the target (results/panels_grille/
         # diagnosis/): the detour cost, which turned the views ANN's loops into 100% greedy, on it.
         Row("ann_decoys128_light_band_detour_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, detour cost 1",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5", "env.detour_cost=1.0")),
+            SEEDS, overrides=_decoys_band(128) + ("env.detour_cost=1.0",)),
         # Those loops sit in the strip between the target and the panel's top edge (diagnosis of
         # 128 panels' seed 2 on hard-8 and on the unseen decoys-240), where uniform starts seldom
         # put an episode: a quarter of the episodes start within three steps of the target.
         Row("ann_decoys128_light_band_near_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, a quarter of the episodes started within three steps of the target",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5", "env.near_starts=0.25")),
+            SEEDS, overrides=_decoys_band(128) + ("env.near_starts=0.25",)),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
         Row("ann_decoys64_light_band_200k_valunseen", "paper_far_ann",
             "far, ANN, trained on 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, validated on 8 unseen decoys panels",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5",
-                                   "eval.validation_panels=[decoys-200:208]", "eval.periodic_starts=512")),
+            SEEDS, overrides=_decoys_band(64) + ("eval.validation_panels=[decoys-200:208]", "eval.periodic_starts=512")),
         # The light divided out by the network instead of learnt from augmentation alone: local
         # contrast normalisation of each frame over 9 x 9 px (model.local_norm_px), against the
         # 64-panel row's misses, which the ablation named the halved contrast (seed 1) or the
@@ -307,13 +310,11 @@ SUITES: dict[str, list[Row]] = {
         Row("ann_decoys64_light_band_lcn9_200k", "paper_far_ann",
             "far, ANN with local contrast normalisation (9 px), trained on 64 decoys panels, 200k frames, uneven light, "
             "contrast and a shadow band on half the episodes",
-            SEEDS, overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:64]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5", "model.local_norm_px=9")),
+            SEEDS, overrides=_decoys_band(64) + ("model.local_norm_px=9",)),
         # 256 panels (run only on the stale decoys-0..9: results/panels_band/).
         Row("ann_decoys256_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 256 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the episodes",
-            (0, 1), overrides=_HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:256]", "train.frames=200000",
-                                   "env.augment=light_band", "env.augment_share=0.5")),
+            (0, 1), overrides=_decoys_band(256)),
         Row("ann_plain8_decoys64_light_band_200k", "paper_far_ann",
             "far, ANN, trained on 8 plain and 64 decoys panels, 200k frames, uneven light, contrast and a shadow band on "
             "half the episodes",
