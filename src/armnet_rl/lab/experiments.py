@@ -295,6 +295,12 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, a quarter of the episodes started within three steps of the target",
             SEEDS, overrides=_decoys_band(128) + ("env.near_starts=0.25",)),
+        # The near starts mend the plain panels, the detour cost narrows the hard family's misses:
+        # both together.
+        Row("ann_decoys128_light_band_detour_near_200k", "paper_far_ann",
+            "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
+            "episodes, detour cost 1, a quarter of the episodes started within three steps of the target",
+            SEEDS, overrides=_decoys_band(128) + ("env.detour_cost=1.0", "env.near_starts=0.25")),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
