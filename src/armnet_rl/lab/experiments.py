@@ -284,13 +284,15 @@ SUITES: dict[str, list[Row]] = {
             SEEDS, overrides=_decoys_band(128)),
         # The greedy misses of that row are loops in view of the target (results/panels_grille/
         # diagnosis/): the detour cost, which turned the views ANN's loops into 100% greedy, on it.
+        # Greedy each seed still misses one held-out panel, at 97.14-99.89% (results/panels_detour/).
         Row("ann_decoys128_light_band_detour_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, detour cost 1",
             SEEDS, overrides=_decoys_band(128) + ("env.detour_cost=1.0",)),
         # Those loops sit in the strip between the target and the panel's top edge (diagnosis of
         # 128 panels' seed 2 on hard-8 and on the unseen decoys-240), where uniform starts seldom
-        # put an episode: a quarter of the episodes start within three steps of the target.
+        # put an episode: a quarter of the episodes start within three steps of the target. The
+        # plain panels at 100.00% on all nine grids, the hard family no better (results/panels_near/).
         Row("ann_decoys128_light_band_near_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, a quarter of the episodes started within three steps of the target",
