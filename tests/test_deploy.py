@@ -117,7 +117,7 @@ U, D, L, R, STOP = 0, 1, 2, 3, 4
 
 def test_the_memory_of_the_points_visited_replaces_a_move_back_and_keeps_the_undo_as_centred():
     """avoid_revisits: the greedy move to a point the approach has been to gives way to the best
-    move to a new one; the start may be come back to once; undoing the last move still ends the
+    move to a new one; the start may be returned to once; undoing the last move still ends the
     approach as centred (the paper's game has no other sign of it)."""
     cfg = make_cfg("model=ann", "seq=variable")
     ranks = [[U], [R], [D], [L], [U, R, L, D], [R]]
