@@ -298,7 +298,8 @@ SUITES: dict[str, list[Row]] = {
             "episodes, a quarter of the episodes started within three steps of the target",
             SEEDS, overrides=_decoys_band(128) + ("env.near_starts=0.25",)),
         # The near starts mend the plain panels, the detour cost narrows the hard family's misses:
-        # both together.
+        # both together. The plain panels at 100.00%, one hard panel per seed short at 95.37-98.91%
+        # (results/panels_detour_near/).
         Row("ann_decoys128_light_band_detour_near_200k", "paper_far_ann",
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, detour cost 1, a quarter of the episodes started within three steps of the target",
