@@ -220,6 +220,31 @@ def test_the_decoys_family_moves_the_target_along_the_top_and_adds_look_alikes(s
     assert np.corrcoef(box(decoys), box(plain))[0, 1] > 0.99
 
 
+def test_the_wide_decoys_family_puts_the_target_as_near_either_edge_as_the_hard_family():
+    """decoys_wide: the target 12 cm or more from either edge, where the decoys family keeps 14 cm;
+    some of its panels use the margin on each side, and the hard family's places (12-16 cm from the
+    right edge) lie inside its range, outside the decoys family's for part of them."""
+    w, h, ppc = 6798, 5399, 100.0
+    def cm_from_edges(style, seed):
+        x = panel_drawing.target_of(w, h, ppc, seed, style)[0] / ppc
+        return x, w / ppc - x
+    wide = [cm_from_edges("decoys_wide", k) for k in range(300)]
+    decoys = [cm_from_edges("decoys", k) for k in range(300)]
+    hard = [cm_from_edges("hard", k)[1] for k in range(300)]
+    assert min(min(l, r) for l, r in wide) >= 12.0 and min(min(l, r) for l, r in decoys) >= 14.0
+    assert any(l < 14.0 for l, _ in wide) and any(r < 14.0 for _, r in wide)
+    assert min(hard) >= 12.0 and any(r < 14.0 for r in hard)
+    # Drawn: its three look-alikes and its own thermostat whole, as the decoys panel's.
+    kw = dict(seed=5, width_px=1360, height_px=1080, px_per_cm=20.0, cache=False)
+    panel, plain = builtin_panel(**kw, style="decoys_wide"), builtin_panel(**kw)
+    assert panel.name == "builtin-decoys_wide-5" and len(_look_alike_places(panel, 0.6)) == 3
+    px, py = (int(v) for v in panel.target_px)
+    qx, qy = (int(v) for v in plain.target_px)
+    grey = [cv2.cvtColor(s.image, cv2.COLOR_RGB2GRAY).astype(np.float32) for s in (panel, plain)]
+    assert np.corrcoef(grey[0][py - 90:py + 90, px - 90:px + 90].ravel(),
+                       grey[1][qy - 90:qy + 90, qx - 90:qx + 90].ravel())[0, 1] > 0.99
+
+
 def test_an_unknown_panel_family_is_refused():
     with pytest.raises(ConfigError, match="style='shiny' is not a panel family: expected one of plain, hard, decoys"):
         builtin_panel(seed=0, width_px=680, height_px=540, px_per_cm=10.0, cache=False, style="shiny")

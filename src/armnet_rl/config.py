@@ -74,7 +74,8 @@ class SceneConfig:
     seed: int = 0  # built-in panel only: the panel of the validation and the final grid
     # Built-in panel only: plain (the paper's setting) | hard (look-alike thermostats, halved
     # contrast, uneven light, the target near the right edge) | decoys (plain with look-alike
-    # thermostats, beyond the paper); armnet_rl.panel_drawing
+    # thermostats, beyond the paper) | decoys_wide (the same, the target 12 cm from an edge or
+    # more, not 14); armnet_rl.panel_drawing
     style: PanelStyle = PanelStyle.plain
     # Built-in panel only: train on these panels, one drawn per episode, each "STYLE-SEED" or a range
     # "STYLE-A:B" (seeds A to B-1), e.g. [plain-0:8] or [plain-0:4,hard-0:4]; empty: on `seed` and

@@ -21,6 +21,10 @@ Three families (``style``), each a panel per seed:
   target then, only what it alone has (the red needle, the LED, its label), so that a policy
   trained on it has to look at the thermostat itself; the hard family's contrast and light it
   does not have (README, Panels it has not seen).
+- ``"decoys_wide"``: the decoys family with the target anywhere from 12 cm of either edge (14 cm
+  there), as close to an edge as the hard family's, and otherwise drawn as the decoys panel of the
+  same seed (its own place of the target, the layout around it): for a policy that must search
+  across most of the panel's width before the target comes into view.
 """
 from __future__ import annotations
 
@@ -29,28 +33,31 @@ import numpy as np
 
 __all__ = ["STYLES", "EDITS", "HARD_EDITS", "draw_panel", "target_of"]
 
-STYLES = ("plain", "hard", "decoys")
+STYLES = ("plain", "hard", "decoys", "decoys_wide")
 # The hard family's edits of a drawn panel, each of which ``draw_panel(..., without=...)`` can leave
 # out (to tell which of them fails a policy: ``armnet_rl.lab.ablate``). Its place of the target is
 # not one: the layout is drawn around it.
 HARD_EDITS = ("look_alikes", "contrast", "falloff", "band", "glare")
 # Each family's edits of the plain layout that can be left out; the decoys family's look-alikes
 # alone (its target's place is the layout's, not an edit).
-EDITS = {"plain": (), "hard": HARD_EDITS, "decoys": ("look_alikes",)}
+EDITS = {"plain": (), "hard": HARD_EDITS, "decoys": ("look_alikes",), "decoys_wide": ("look_alikes",)}
+# How close to either edge (cm) each decoys family puts its target.
+_EDGE_CM = {"decoys": 14.0, "decoys_wide": 12.0}
 
 
 def target_of(w: int, h: int, ppc: float, seed: int, style: str = "plain") -> tuple[float, float]:
     """Centre of the thermostat dial (px): top centre, shifted a little with the seed; in the hard
     family near the top right corner, 12-16 cm from the right edge; in the decoys family anywhere
-    along the top, 14 cm or more from either edge."""
+    along the top, 14 cm or more from either edge (``decoys_wide``: 12 cm)."""
     _check_style(style)
     rng = np.random.default_rng([seed, 7])
     dx = rng.uniform(-3.0, 3.0) * ppc
     y = round(min(11.0 * ppc, h * 0.25))
     if style == "hard":
         return (round(w - (14.0 * ppc + dx * 2 / 3)), y)
-    if style == "decoys":
-        return (round(14.0 * ppc + rng.uniform(0.0, 1.0) * (w - 28.0 * ppc)), y)
+    if style in _EDGE_CM:
+        edge = _EDGE_CM[style] * ppc
+        return (round(edge + rng.uniform(0.0, 1.0) * (w - 2 * edge)), y)
     return (round(w / 2 + dx), y)
 
 
@@ -185,7 +192,7 @@ def draw_panel(seed: int, w: int, h: int, ppc: float, style: str = "plain",
     if style == "hard":
         light = _make_hard(img, tx, ty, row_top, inner_x0, inner_x1, H, P, xx, yy, np.random.default_rng([seed, 11]),
                            light, without)
-    elif style == "decoys":
+    elif style in _EDGE_CM:
         rng = np.random.default_rng([seed, 13])
         d = rng.uniform(18.0, 30.0)
         sides = [x for x in (tx - d, tx + d) if inner_x0 + 5.0 <= x <= inner_x1 - 5.0]

@@ -273,8 +273,9 @@ def builtin_panel(
         px_per_cm: scale; all parts are drawn in cm, so a smaller scale gives a smaller
             image of the same panel when width/height are scaled alike.
         style: the family, ``"plain"`` (the paper's setting), ``"hard"`` (look-alike parts,
-            low contrast, uneven light, the target near the edge) or ``"decoys"`` (plain with
-            look-alike parts); :mod:`armnet_rl.panel_drawing`.
+            low contrast, uneven light, the target near the edge), ``"decoys"`` (plain with
+            look-alike parts) or ``"decoys_wide"`` (the same, the target nearer the edges);
+            :mod:`armnet_rl.panel_drawing`.
         without: the family's edits to leave out (``panel_drawing.EDITS``: the hard family's five,
             the decoys family's look-alikes; an ablation, ``armnet_rl.lab.ablate``), named
             ``builtin-hard-9-without-band-glare``.

@@ -40,7 +40,8 @@ __all__ = ["LIGHT", "VARIANTS", "ablate", "main"]
 
 LIGHT = ("falloff", "band", "glare")
 # The edits each variant leaves out, per family: none, each alone, (the hard family's) the light, all.
-VARIANTS = {"hard": ((), *((e,) for e in HARD_EDITS), LIGHT, HARD_EDITS), "decoys": ((), EDITS["decoys"])}
+VARIANTS = {"hard": ((), *((e,) for e in HARD_EDITS), LIGHT, HARD_EDITS), "decoys": ((), EDITS["decoys"]),
+            "decoys_wide": ((), EDITS["decoys_wide"])}
 OWN = {"run": None, "panel": None, "out": None}
 
 
@@ -52,7 +53,7 @@ def ablate(argv: list[str]) -> dict:
         raise ConfigError("missing panel=hard-SEED: the panel whose edits to leave out (e.g. panel=hard-9, decoys-64)")
     style, seed = parse_panel(own["panel"])
     if style not in VARIANTS:
-        raise ConfigError(f"panel={own['panel']!r} has no edits to leave out: expected hard-SEED or decoys-SEED")
+        raise ConfigError(f"panel={own['panel']!r} has no edits to leave out: expected hard-SEED, decoys-SEED or decoys_wide-SEED")
     run = Path(own["run"])
     dest = Path(own["out"]) if own["out"] else run
     cfg, payload = load_run(run, overrides)

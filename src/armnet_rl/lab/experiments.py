@@ -70,10 +70,10 @@ _STOP = ("env.stop_action=true", "buffer.alpha=0.6", "train.frames=80000")
 _HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
 
 
-def _decoys_band(n: int) -> tuple[str, ...]:
-    """The decoys rows' recipe: ``n`` decoys panels (decoys-0..n-1), 200k frames, uneven light,
-    contrast and a shadow band on half the episodes (``env.augment=light_band``)."""
-    return _HELD_OUT + ("env.scene.style=decoys", f"env.scene.panels=[decoys-0:{n}]", "train.frames=200000",
+def _decoys_band(n: int, style: str = "decoys") -> tuple[str, ...]:
+    """The decoys rows' recipe: ``n`` panels of the decoys family ``style`` (STYLE-0..n-1), 200k
+    frames, uneven light, contrast and a shadow band on half the episodes (``env.augment=light_band``)."""
+    return _HELD_OUT + (f"env.scene.style={style}", f"env.scene.panels=[{style}-0:{n}]", "train.frames=200000",
                         "env.augment=light_band", "env.augment_share=0.5")
 
 
@@ -304,6 +304,14 @@ SUITES: dict[str, list[Row]] = {
             "far, ANN, trained on 128 decoys panels, 200k frames, uneven light, contrast and a shadow band on half the "
             "episodes, detour cost 1, a quarter of the episodes started within three steps of the target",
             SEEDS, overrides=_decoys_band(128) + ("env.detour_cost=1.0", "env.near_starts=0.25")),
+        # What is left of that row is a search on hard-9 (37-41 cm left of the target, out of view)
+        # and hard-8 (its target 12.5 cm from the right edge, where no decoys panel puts one): the
+        # same on the decoys family whose targets reach 12 cm from either edge.
+        Row("ann_decoys_wide128_light_band_detour_near_200k", "paper_far_ann",
+            "far, ANN, trained on 128 wide decoys panels (the target 12 cm or more from an edge), 200k frames, uneven "
+            "light, contrast and a shadow band on half the episodes, detour cost 1, a quarter of the episodes started "
+            "within three steps of the target",
+            SEEDS, overrides=_decoys_band(128, "decoys_wide") + ("env.detour_cost=1.0", "env.near_starts=0.25")),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
