@@ -4,7 +4,7 @@
 the thermostat's centre (px) without drawing. :func:`armnet_rl.scene.builtin_panel` caches the
 drawing on disk under a name that holds this file's digest, so that a change here draws anew.
 
-Three families (``style``), each a panel per seed:
+Four families (``style``), each a panel per seed:
 
 - ``"plain"`` (the default, the paper's setting): the thermostat at the top centre, the only one
   of its kind, under soft, nearly even light.
@@ -21,10 +21,11 @@ Three families (``style``), each a panel per seed:
   target then, only what it alone has (the red needle, the LED, its label), so that a policy
   trained on it has to look at the thermostat itself; the hard family's contrast and light it
   does not have (README, Panels it has not seen).
-- ``"decoys_wide"``: the decoys family with the target anywhere from 12 cm of either edge (14 cm
-  there), as close to an edge as the hard family's, and otherwise drawn as the decoys panel of the
-  same seed (its own place of the target, the layout around it): for a policy that must search
-  across most of the panel's width before the target comes into view.
+- ``"decoys_wide"``: the decoys family with the target anywhere 12 cm or more from either edge
+  (the decoys family keeps 14 cm), as close to an edge as the hard family's; a seed makes the
+  decoys panel's random draws, with the target (and the layout around it) where the wider range
+  puts it. For a policy that must search across most of the panel's width before the target comes
+  into view.
 """
 from __future__ import annotations
 

@@ -307,7 +307,8 @@ SUITES: dict[str, list[Row]] = {
         # What is left of that row is a search on hard-9 (37-41 cm left of the target, out of view)
         # and hard-8 (its target 12.5 cm from the right edge, where no decoys panel puts one): the
         # same on the decoys family whose targets reach 12 cm from either edge. Greedy, every
-        # held-out panel at 100.00% (results/panels_wide/).
+        # held-out panel at 100.00% on four seeds of five; the fifth misses hard-9 and hard-10 in
+        # the same search (results/panels_wide/).
         Row("ann_decoys_wide128_light_band_detour_near_200k", "paper_far_ann",
             "far, ANN, trained on 128 wide decoys panels (the target 12 cm or more from an edge), 200k frames, uneven "
             "light, contrast and a shadow band on half the episodes, detour cost 1, a quarter of the episodes started "
