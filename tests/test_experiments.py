@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 from test_training import SMALL
@@ -47,6 +48,14 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
                    "table_only=true"]) == 0
     md = (part / "tiny.md").read_text()
     assert "| second tiny row" in md and "| tiny far ANN" not in md and "old" not in readme.read_text()
+    # A seed beyond the row's own (here a copy of its run, relabelled), asked for by seeds=: in that table.
+    extra = out / "tiny" / "tiny_ann_b" / "s4"
+    shutil.copytree(out / "tiny" / "tiny_ann_b" / "s1", extra)
+    (extra / "eval.json").write_text(json.dumps(json.loads((extra / "eval.json").read_text()) | {"seed": 4}))
+    assert X.main(["tiny", f"out={out}", f"results={part}", "only=tiny_ann_b", "seeds=1,4", "only_table=true",
+                   "no_readme=true", "table_only=true"]) == 0
+    line = next(x for x in (part / "tiny.md").read_text().splitlines() if x.startswith("| second tiny row"))
+    assert line.split("|")[2].strip() == "1, 4"
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -963,7 +963,8 @@ def _into_readme(readme: Path, suite: str, md_table: str, figures: list[str], ex
 # ---------------------------------------------------------------------- command line
 OPTIONS = {
     "only": Option(None, "rows to run, comma-separated (default: all)", kind=list),
-    "seeds": Option(None, "comma-separated, e.g. 0,1,2 (default: each row's)", kind=list),
+    "seeds": Option(None, "comma-separated, e.g. 0,1,2 (default: each row's); with only_table=true the table's too",
+                    kind=list),
     "out": Option(ROOT / "outputs" / "experiments", "where the runs go", kind=Path),
     "results": Option(ROOT / "results", "where the table and figures go", kind=Path),
     "jobs": Option(1, "runs trained at the same time (the results: 2 on 2 cores)", minimum=1),
@@ -1017,7 +1018,10 @@ def main(argv: list[str] | None = None) -> int:
         failed += run_netx_check(args.out, suite, args.dry_run)
     if args.dry_run:
         return 0
-    path = write_results(suite, rows if args.only_table else SUITES[suite], args.out, args.results, None, time.time() - t0,
+    # A table of the named rows tables the seeds asked for; the whole suite's (the README's) each
+    # row's own, whatever seeds this call trained.
+    path = write_results(suite, rows if args.only_table else SUITES[suite], args.out, args.results,
+                         args.seeds if args.only_table else None, time.time() - t0,
                          None if args.no_readme else args.readme)
     print(f"wrote {path}")
     if failed:
