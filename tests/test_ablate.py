@@ -24,7 +24,7 @@ def test_ablation_of_a_shipped_policy_on_a_hard_panel(tmp_path, monkeypatch, cap
 
 
 def test_bad_input_is_one_line_and_exit_2(capsys):
-    for argv, match in [(["run=pretrained/far_ann", "panel=plain-3"], "panel='plain-3' has no edits to leave out: expected hard-SEED or decoys-SEED"),
+    for argv, match in [(["run=pretrained/far_ann", "panel=plain-3"], "panel='plain-3' has no edits to leave out: expected hard-SEED, decoys-SEED or decoys_wide-SEED"),
                         (["run=pretrained/far_ann"], "missing panel=hard-SEED"),
                         (["panel=hard-9"], "missing run=PATH"),
                         (["run=/nonexistent/run", "panel=hard-9"], "is not a directory")]:

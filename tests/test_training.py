@@ -307,7 +307,7 @@ def _cli(*args, timeout=300):
         (["+trian.frames=10"], "trian is not a config key: the config has env, model"),
         (["+train.frmes=10"], "train.frmes is not a config key: train has frames"),
         (["seq=bogus"], "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable"),
-        (["env.scene.style=shiny"], "expected one of [plain, hard, decoys]"),
+        (["env.scene.style=shiny"], "expected one of [plain, hard, decoys, decoys_wide]"),
         (["env.scene.panels=[plain-0:2]"], "env.scene.panels=['plain-0:2'] needs env.scene.px_per_cm (e.g. 20): got None"),
         (["env.scene.panels=[plain-0:3,plain-1]", "env.scene.px_per_cm=20"], "expected each panel once"),
         (["eval.panels=[hard-1,shiny-3]"], "eval.panels entry 'shiny-3' is not valid: expected STYLE-SEED or STYLE-FROM:TO"),
