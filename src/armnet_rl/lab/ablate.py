@@ -53,7 +53,8 @@ def ablate(argv: list[str]) -> dict:
         raise ConfigError("missing panel=hard-SEED: the panel whose edits to leave out (e.g. panel=hard-9, decoys-64)")
     style, seed = parse_panel(own["panel"])
     if style not in VARIANTS:
-        raise ConfigError(f"panel={own['panel']!r} has no edits to leave out: expected hard-SEED, decoys-SEED or decoys_wide-SEED")
+        *others, last = (f"{family}-SEED" for family in VARIANTS)
+        raise ConfigError(f"panel={own['panel']!r} has no edits to leave out: expected {', '.join(others)} or {last}")
     run = Path(own["run"])
     dest = Path(own["out"]) if own["out"] else run
     cfg, payload = load_run(run, overrides)
