@@ -70,11 +70,13 @@ _STOP = ("env.stop_action=true", "buffer.alpha=0.6", "train.frames=80000")
 _HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
 
 
-def _decoys_band(n: int, style: str = "decoys") -> tuple[str, ...]:
-    """The decoys rows' recipe: ``n`` panels of the decoys family ``style`` (STYLE-0..n-1), 200k
-    frames, uneven light, contrast and a shadow band on half the episodes (``env.augment=light_band``)."""
-    return _HELD_OUT + (f"env.scene.style={style}", f"env.scene.panels=[{style}-0:{n}]", "train.frames=200000",
-                        "env.augment=light_band", "env.augment_share=0.5")
+def _decoys_band(n: int, style: str = "decoys", first: int = 0) -> tuple[str, ...]:
+    """The decoys rows' recipe: ``n`` panels of the decoys family ``style`` (STYLE-first..first+n-1),
+    200k frames, uneven light, contrast and a shadow band on half the episodes
+    (``env.augment=light_band``). The weights are chosen on the first of them (``env.scene.seed``)."""
+    seed = (f"env.scene.seed={first}",) if first else ()
+    return _HELD_OUT + (f"env.scene.style={style}", f"env.scene.panels=[{style}-{first}:{first + n}]", *seed,
+                        "train.frames=200000", "env.augment=light_band", "env.augment_share=0.5")
 
 
 SUITES: dict[str, list[Row]] = {
@@ -314,6 +316,15 @@ SUITES: dict[str, list[Row]] = {
             "light, contrast and a shadow band on half the episodes, detour cost 1, a quarter of the episodes started "
             "within three steps of the target",
             SEEDS, overrides=_decoys_band(128, "decoys_wide") + ("env.detour_cost=1.0", "env.near_starts=0.25")),
+        # The control of that row: the same on 128 other panels of the decoys family (decoys-128..255,
+        # the target 14 cm or more from an edge; the weights chosen on decoys-128), to tell what the
+        # wider range gave from what another draw of 128 panels gives. Its unseen panels of the
+        # family are decoys-300..307 (decoys-200..207 are among its training panels).
+        Row("ann_decoys128b_light_band_detour_near_200k", "paper_far_ann",
+            "far, ANN, trained on 128 other decoys panels (decoys-128..255), 200k frames, uneven light, contrast and a "
+            "shadow band on half the episodes, detour cost 1, a quarter of the episodes started within three steps of "
+            "the target",
+            (0, 1), overrides=_decoys_band(128, first=128) + ("env.detour_cost=1.0", "env.near_starts=0.25")),
         # Its weights chosen on 8 decoys panels it never trains on (512 validation starts) instead
         # of its own decoys-0, where the validation reaches 100% by 90k frames and stops telling
         # the weights apart.
