@@ -286,3 +286,25 @@ def test_the_shipped_robot_policy_ends_each_clean_protocol_start_on_its_best_poi
     scene = make_scene(ctl.cfg.env.scene)
     res = run_protocol(ctl, scene, edge_starts(scene, 8), faults=False)
     np.testing.assert_allclose(res["final_distance_cm"], res["reach_limit_cm"], atol=1e-6)
+
+
+def test_the_shipped_panels_policy_centres_panels_it_never_saw(tmp_path):
+    """pretrained/panels_ann (README, "Panels it has not seen"): trained on 128 drawn panels of the
+    wide decoys family, it centres every start of the held-out hard family's hardest panel and of
+    an unseen panel of its own family, as its full-grid figures (100.00% each) say, on 64 of each
+    grid's starts. A copy, so that the evaluation's files stay out of the repository."""
+    import shutil
+
+    from armnet_rl.reevaluate import reevaluate
+
+    run = tmp_path / "policy"
+    shutil.copytree(ROOT / "pretrained" / "panels_ann", run)
+    assert not (run / "checkpoints" / "last.pt").exists()
+    assert sum(f.stat().st_size for f in run.rglob("*") if f.is_file()) < 2 * 1024 * 1024
+    shipped = json.loads((run / "eval.json").read_text())
+    assert shipped["train_panels"] == [f"decoys_wide-{i}" for i in range(128)] and shipped["by_panel"]["hard-9"]["success_rate"] == 1.0
+    res = reevaluate([f"run={run}", "eval.starts=64", "eval.panels=[hard-9,decoys_wide-201]"])
+    assert set(res["by_panel"]) == {"hard-9", "decoys_wide-201"}
+    for name, panel in res["by_panel"].items():
+        assert panel["n_starts"] == 64 and panel["success_rate"] == 1.0, (name, panel)
+        assert panel["mean_error_cm"] < panel["lattice_limit_cm"] + 0.3, (name, panel)
