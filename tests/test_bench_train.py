@@ -13,7 +13,8 @@ def test_bench_train_times_the_loop_and_the_networks_share_of_it():
                        cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout)
-    assert set(out) == {"ann/fixed", "sigma_delta/robot", "threads", "load_average_1min"}
+    assert set(out) == {"ann/fixed", "sigma_delta/robot", "threads", "load_average_1min", "machine"}
+    assert out["machine"]["cores"] >= 1 and out["machine"]["matmul_gflops_1thread"] > 0 and out["machine"]["cpu"]
     for combo in ("ann/fixed", "sigma_delta/robot"):
         row = out[combo]
         assert row["frames"] == 320 and row["frames_per_s"] > 0 and row["updates_per_frame"] == 0.1

@@ -36,6 +36,7 @@ from ..files import copy_file, save_figure, write_text
 from ..panel_drawing import STYLES
 from ..reevaluate import ship_policy
 from ..scene import builtin_panel
+from .machine import cores, cpu_name
 from .options import Option, parse
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -666,17 +667,9 @@ def _k(x: float | None) -> str:
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    torch_version = importlib.metadata.version("torch")  # without importing torch
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"{cpu}, {cores} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}, torch {torch_version}"
+    torch_version = importlib.metadata.version("torch")
+    return (f"{cpu_name()}, {cores()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}, "
+            f"torch {torch_version}")
 
 
 def _commit() -> str:

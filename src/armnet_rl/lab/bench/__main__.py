@@ -1,6 +1,7 @@
 """Benchmarks: ``python -m armnet_rl.lab.bench {env,model,train,deploy,peer,checkpoint,replay,eval}`` prints one JSON object.
 
-Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``.
+Each sub-command lives in its own module of this package and exposes ``main(argv) -> dict``; the
+JSON adds ``machine``: the CPU, its cores and its one-thread matmul rate (``armnet_rl.lab.machine``).
 """
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import sys
 
 from ...allocator import tune_malloc
 from ...cli import exit_on_user_error
+from ..machine import describe
 
 COMMANDS = ("env", "model", "train", "deploy", "peer", "checkpoint", "replay", "eval")
 
@@ -30,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
         tune_malloc()  # as train.py and evaluate.py do, so that the figures are theirs
         result = module.main(argv[1:])
+    result["machine"] = describe()  # after the bench, so that its own load is not what it measures
     print(json.dumps(result, indent=2))
     return 0
 

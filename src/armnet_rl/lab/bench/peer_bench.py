@@ -47,6 +47,7 @@ from ...files import write_json
 from ...models import ArmNet
 from ...overrides import CONF_DIR
 from ...training import run, validation_starts
+from ..machine import cores, cpu_name
 from ..options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
@@ -215,7 +216,7 @@ def main(argv: list[str]) -> dict:
     out["ratio_train_s"] = round(out["armnet_rl"]["train_s"] / out["sb3"]["train_s"], 3)
     out["network_floor_s"] = network_floor_s(args.frames)
     out["settings"] = {"frames": args.frames, "eval_every": args.eval_every, "eval_starts": args.eval_starts,
-                       "seed": args.seed, "threads": 1, "cpu": _cpu()}
+                       "seed": args.seed, "threads": 1, "cpu": f"{cpu_name()} x{cores()}"}
     return out
 
 
@@ -258,13 +259,3 @@ def network_floor_s(frames: int, frames_per_update: int = 10, batch: int = 32, t
 
     updates, acting = seconds(update, timed) * frames / frames_per_update, seconds(act, timed) * frames
     return {"total": round(updates + acting, 1), "updates": round(updates, 1), "acting_batch1": round(acting, 1)}
-
-
-def _cpu() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} x{os.cpu_count()}"
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores"
