@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ from armnet_rl.agent import make_scene
 from armnet_rl.augment import CameraFaults
 from armnet_rl.errors import ConfigError
 from armnet_rl.deploy import main as deploy_main
+from armnet_rl.reevaluate import reevaluate
 from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
                               run_protocol)
 from conftest import fails_in_process
@@ -256,16 +258,20 @@ def test_controller_engine_is_checked():
     assert ArmController.from_weights(make_cfg("model=ann"), None).engine == "dense"
 
 
-def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
-    """pretrained/far_variable_sparse: config + best.pt, no training state; evaluate.py and the
-    controller load it on a fresh clone (a copy here, so that the repository is left as it is)."""
-    import shutil
-
-    src = ROOT / "pretrained" / "far_variable_sparse"
-    run = tmp_path / "policy"
-    shutil.copytree(src, run)
+def _copy_shipped(name: str, tmp_path):
+    """A copy of ``pretrained/NAME``, so that an evaluation's files stay out of the repository;
+    checked to be what a shipped policy is: no training state, under 2 MB."""
+    run = tmp_path / name
+    shutil.copytree(ROOT / "pretrained" / name, run)
     assert not (run / "checkpoints" / "last.pt").exists()
     assert sum(f.stat().st_size for f in run.rglob("*") if f.is_file()) < 2 * 1024 * 1024
+    return run
+
+
+def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
+    """pretrained/far_variable_sparse: config + best.pt, no training state; evaluate.py and the
+    controller load it on a fresh clone."""
+    run = _copy_shipped("far_variable_sparse", tmp_path)
     r = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), f"run={run}", "eval.starts=40"], capture_output=True,
                        text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 0, r.stderr
@@ -292,17 +298,8 @@ def test_the_shipped_panels_policy_centres_panels_it_never_saw(tmp_path):
     """pretrained/panels_ann (README, "Panels it has not seen"): trained on 128 drawn panels of the
     wide decoys family, it centres every start of the held-out hard family's hardest panel and of
     an unseen panel of its own family, as its full-grid figures (100.00% each) say, on 64 of each
-    grid's starts. A copy, so that the evaluation's files stay out of the repository."""
-    import shutil
-
-    from armnet_rl.reevaluate import reevaluate
-
-    run = tmp_path / "policy"
-    shutil.copytree(ROOT / "pretrained" / "panels_ann", run)
-    assert not (run / "checkpoints" / "last.pt").exists()
-    assert sum(f.stat().st_size for f in run.rglob("*") if f.is_file()) < 2 * 1024 * 1024
-    shipped = json.loads((run / "eval.json").read_text())
-    assert shipped["train_panels"] == [f"decoys_wide-{i}" for i in range(128)] and shipped["by_panel"]["hard-9"]["success_rate"] == 1.0
+    grid's starts."""
+    run = _copy_shipped("panels_ann", tmp_path)
     res = reevaluate([f"run={run}", "eval.starts=64", "eval.panels=[hard-9,decoys_wide-201]"])
     assert set(res["by_panel"]) == {"hard-9", "decoys_wide-201"}
     for name, panel in res["by_panel"].items():

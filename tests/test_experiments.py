@@ -85,3 +85,15 @@ def test_the_held_out_panels_table_has_one_column_per_panel_and_names_the_traini
     assert lines[2] == "| mixed | plain-0:3, hard-0 | 0 | 99.50%, 1.80 cm | 90.00%, 2.00 cm | 5.00%, 2.00 cm |  |"
     assert lines[3] == "| mixed | hard-0 | 1 | 100.00%, 1.70 cm |  |  | 90.00%, 2.00 cm |"
     assert X.panels_table([{"row": row, "results": [{"seed": 0}]}]) == ""
+
+
+def test_the_decoys_recipe_names_its_panels_and_chooses_the_weights_on_the_first():
+    # From panel 0 (every decoys row before the control): the run's own panel is the default, 0.
+    assert X._decoys_band(128) == X._HELD_OUT + ("env.scene.style=decoys", "env.scene.panels=[decoys-0:128]",
+                                                 "train.frames=200000", "env.augment=light_band", "env.augment_share=0.5")
+    assert "env.scene.panels=[decoys_wide-0:64]" in X._decoys_band(64, "decoys_wide")
+    # Another draw of the family: its first panel is the run's own, where the weights are chosen.
+    other = X._decoys_band(128, first=128)
+    assert "env.scene.panels=[decoys-128:256]" in other and "env.scene.seed=128" in other
+    row = next(r for r in X.SUITES["panels"] if r.name == "ann_decoys128b_light_band_detour_near_200k")
+    assert row.overrides == other + ("env.detour_cost=1.0", "env.near_starts=0.25")

@@ -32,6 +32,7 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
     assert 2 * frame <= sb3["bytes_per_transition"] < 2 * frame + 400
     assert 1.25 * frame < ours["bytes_per_transition"] < sb3["bytes_per_transition"]
     assert out["ratio_train_s"] == pytest.approx(ours["train_s"] / sb3["train_s"], rel=0.01)
+    assert set(out["machine"]) == {"cpu", "cores", "matmul_gflops_1thread"}  # once, from the parent
 
 
 def test_peer_bench_refuses_bad_options(capsys):

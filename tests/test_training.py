@@ -370,9 +370,9 @@ def test_varying_distance_run_is_evaluated_at_each_view(tmp_path, photo):
     assert v20["lattice_limit_cm"] < v40["lattice_limit_cm"]
 
 
-def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path):
+def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path, photo):
     """env.scene.panels: episodes drawn on several built-in panels; eval.panels: the grid of each
-    held-out panel in eval.json; evaluate.py on another panel writes its own file."""
+    held-out panel in eval.json; evaluate.py on another panel, or on a photo, writes its own file."""
     run = tmp_path / "run"
     r = _cli("train.py", "model=ann", "env.scene.panels=[plain-0:2]", "env.scene.px_per_cm=10", "eval.panels=[plain-2,hard-0]",
              "train.frames=160", *SMALL, f"hydra.run.dir={run}")
@@ -388,6 +388,11 @@ def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path
     other = json.loads((run / "eval_far_fixed_builtin-hard-0.json").read_text())
     assert other["scene"] == "builtin-hard-0" and other["n_starts"] == 12
     assert not (run / "eval_far_fixed.json").exists()  # the run's own panel's file is left alone
+    # A photo gets a file of its own name (the plain panel 0's style and seed, as a photo's config has).
+    with pytest.raises(SystemExit, match="0"):
+        evaluate_main(f"run={run}", *photo, "env.scene.panels=[]", "eval.panels=[]", "eval.starts=12")
+    assert json.loads((run / "eval_far_fixed_panel.json").read_text())["scene"] == photo[0].split("=", 1)[1]
+    assert not (run / "eval_far_fixed.json").exists()
 
 
 def test_fine_action_set_trains_and_deploys_with_eight_actions(tmp_path, photo):

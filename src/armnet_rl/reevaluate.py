@@ -85,6 +85,12 @@ def ship_policy(run: Path, dest: Path) -> Path:
     return dest
 
 
+def _scene_label(scene) -> str:
+    """A scene's part of an evaluation file's name: a photo's file stem (``grace_hopper``), or the
+    built-in panel's label (``builtin-hard-3``)."""
+    return Path(str(scene.image)).stem if scene.image is not None else builtin_name(scene.seed, str(scene.style))
+
+
 def reevaluate(argv: list[str]) -> dict:
     run, overrides = parse_args(argv)
     cfg, payload = load_run(run, overrides)
@@ -107,10 +113,10 @@ def reevaluate(argv: list[str]) -> dict:
             summary["by_panel"] = evaluate_panels(cfg, actor, qnet, panels(cfg.eval.panels), cfg.eval.starts)
     summary["run"] = str(run)
     faults = "" if cfg.eval.augment == "none" else f"_{cfg.eval.augment}"
-    # Another panel than the run's gets its own file, so that one evaluation does not overwrite another's.
+    # Another scene than the run's gets its own file, so that one evaluation does not overwrite another's.
     trained_on = OmegaConf.merge(OmegaConf.structured(Config), payload["config"]).env.scene
-    s = cfg.env.scene
-    other = "" if (s.seed, s.style) == (trained_on.seed, trained_on.style) else f"_{builtin_name(s.seed, str(s.style))}"
+    label = _scene_label(cfg.env.scene)
+    other = "" if label == _scene_label(trained_on) else f"_{label}"
     revisits = "_revisits" if cfg.eval.avoid_revisits else ""
     write_json(run / f"eval_{cfg.env.scenario}_{cfg.seq.mode}{faults}{other}{revisits}.json", summary)
     return summary

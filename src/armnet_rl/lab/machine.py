@@ -2,7 +2,7 @@
 
 Under KVM every generation of AMD EPYC reports the model name "AMD EPYC", and a first-generation
 core (Zen, two 128-bit FMA units) does half the float work per cycle of a later one: the same code
-ran the training loop 2.7-3.0x slower on one than on the other (results/timings.md, 2026-12-23).
+ran the training loop 2.5-3.2x slower on one than on the other (results/timings.md, 2026-12-23).
 The family and model numbers tell them apart, and a one-thread matrix product says how fast a core
 does the network's kind of work now, under whatever load the machine has.
 """
@@ -16,17 +16,15 @@ from pathlib import Path
 import torch
 
 
-def cpu_name(cpuinfo: str | None = None) -> str:
-    """The CPU's model name with its family and model numbers, e.g. ``AMD EPYC (family 23, model 1)``.
-
-    ``cpuinfo``: the text of ``/proc/cpuinfo`` (read when None); without it, ``platform``'s name."""
-    if cpuinfo is None:
-        try:
-            cpuinfo = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            cpuinfo = ""
+def cpu_name(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> str:
+    """The CPU's model name with its family and model numbers, e.g. ``AMD EPYC (family 23, model 1)``,
+    from the first processor's block of ``cpuinfo``; where that file is missing, ``platform``'s name."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        text = ""
     fields: dict[str, str] = {}
-    for line in cpuinfo.splitlines():
+    for line in text.splitlines():
         key, sep, value = line.partition(":")
         if not sep:
             if fields:  # the first processor's block ends at its blank line
@@ -46,7 +44,7 @@ def cores() -> int:
 
 def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
     """fp32 GFLOP/s of a ``size`` x ``size`` matrix product on one torch thread, the best of
-    ``repeats`` (about 1 s on a 2 GHz first-generation EPYC core, whose peak is 32 GFLOP/s)."""
+    ``repeats`` (about 1.5 s on a 2 GHz first-generation EPYC core, whose peak is 32 GFLOP/s)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:

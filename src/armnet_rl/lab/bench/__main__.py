@@ -32,7 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     with exit_on_user_error():  # a bad option value or a missing weights file: one line, exit 2
         tune_malloc()  # as train.py and evaluate.py do, so that the figures are theirs
         result = module.main(argv[1:])
-    result["machine"] = describe()  # after the bench, so that its own load is not what it measures
+    # After the bench, so that it does not load the machine the bench measures; not in bench peer's
+    # side processes, whose parent describes the machine once both have finished.
+    if not any(a.startswith("side=") for a in argv[1:]):
+        result["machine"] = describe()
     print(json.dumps(result, indent=2))
     return 0
 

@@ -17,7 +17,6 @@ Defaults: the shipped ``pretrained/far_ann`` and ``pretrained/far_variable_spars
 from __future__ import annotations
 
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -88,8 +87,7 @@ def main(argv: list[str]) -> dict:
 
 
 def _measure(args) -> dict:
-    out: dict = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-                 "threads": args.threads, "starts": args.starts, "max_steps": args.steps, "camera_px": 240}
+    out: dict = {"threads": args.threads, "starts": args.starts, "max_steps": args.steps, "camera_px": 240}
     load = os.getloadavg()[0]
     for run in args.runs:
         probe = ArmController(run, max_steps=args.steps)

@@ -47,7 +47,6 @@ from ...files import write_json
 from ...models import ArmNet
 from ...overrides import CONF_DIR
 from ...training import run, validation_starts
-from ..machine import cores, cpu_name
 from ..options import Option, parse
 
 SIDES = ("sb3", "armnet_rl")
@@ -216,7 +215,7 @@ def main(argv: list[str]) -> dict:
     out["ratio_train_s"] = round(out["armnet_rl"]["train_s"] / out["sb3"]["train_s"], 3)
     out["network_floor_s"] = network_floor_s(args.frames)
     out["settings"] = {"frames": args.frames, "eval_every": args.eval_every, "eval_starts": args.eval_starts,
-                       "seed": args.seed, "threads": 1, "cpu": f"{cpu_name()} x{cores()}"}
+                       "seed": args.seed, "threads": 1}
     return out
 
 
