@@ -10,6 +10,7 @@ import importlib.util
 import json
 import math
 import os
+import runpy
 import sys
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import cv2  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
+from hydra.core.global_hydra import GlobalHydra  # noqa: E402
 
 from armnet_rl.allocator import tune_malloc  # noqa: E402
 from armnet_rl.cli import exit_on_user_error  # noqa: E402
@@ -109,6 +111,19 @@ def fails_in_process(entry, match, capsys):
     lines = [l for l in err.splitlines() if l.strip()]
     assert code == 2, (code, err[-1500:])
     assert len(lines) == 1 and match in lines[0], err[-1500:]
+
+
+def train_script(*argv):
+    """``python train.py ARGV`` in this process: the script's ``__main__`` block, Hydra's command line
+    included (``runpy``). For what Hydra refuses before the task starts; a task that starts would
+    set up Hydra's job logging in this process."""
+    old = sys.argv
+    sys.argv = ["train.py", *argv]
+    try:
+        runpy.run_path(str(Path(__file__).resolve().parents[1] / "train.py"), run_name="__main__")
+    finally:
+        sys.argv = old
+        GlobalHydra.instance().clear()  # as a new interpreter would have it; compose() needs it clear
 
 
 def evaluate_main(*argv):

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import gc
 import json
-import subprocess
-import sys
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,11 +16,12 @@ from torchrl.modules import QValueActor
 from armnet_rl.agent import make_scene, run_scenario
 from armnet_rl.envs import PanelCenteringVectorEnv
 from armnet_rl.evaluation import fewest_steps, greedy_episodes
+from armnet_rl.lab.bench import __main__ as bench
 from armnet_rl.task import Revisits, grid_starts, scenario_from
 from armnet_rl.training import build
+from conftest import fails_in_process
 from test_training import SMALL, make_cfg
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bfs(start, target, step, radius, fine):
@@ -115,17 +113,15 @@ def test_each_chunk_of_starts_is_freed_before_the_next(tmp_path, photo):
     assert alive == [before + 1] * 3 and after == before
 
 
-def test_the_eval_bench_reports_each_grid(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "eval", "starts=8", "batch=4", "panels=plain-1",
-                        "threads=1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    out = json.loads(r.stdout)
+def test_the_eval_bench_reports_each_grid(capsys):
+    # In this process, as the bench's __main__ runs it.
+    capsys.readouterr()
+    assert bench.main(["eval", "starts=8", "batch=4", "panels=plain-1", "threads=1"]) == 0
+    out = json.loads(capsys.readouterr().out)
     assert [g["panel"] for g in out["grids"]] == ["own", "plain-1"] and all(g["n_starts"] == 8 for g in out["grids"])
     assert out["seq"] == "variable" and out["max_len"] is None  # the shipped robot-mode policy
     assert out["after"]["peak_rss_mb"] >= out["after"]["rss_mb"] > 0
-    bad = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "eval", "panels=soft-1"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "panels entry 'soft-1' is not valid" in bad.stderr.strip().splitlines()[-1]
+    fails_in_process(lambda: bench.main(["eval", "panels=soft-1"]), "panels entry 'soft-1' is not valid", capsys)
 
 
 def test_revisits_marks_the_moves_back_to_a_visited_point():

@@ -7,13 +7,12 @@ where a CUDA GPU is present and are reported as skipped, with the reason, where 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 import torch
 
-from test_training import ROOT, SMALL, make_cfg, run_cfg
+from conftest import fails_in_process
+from test_training import SMALL, make_cfg, run_cfg, train_main
 
 needs_gpu = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine (device=cuda)")
 
@@ -45,7 +44,5 @@ def test_a_sampled_batch_reaches_the_gpu_with_its_frames(tmp_path, photo):
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU: device=cuda is valid here")
-def test_device_cuda_without_a_gpu_is_a_one_line_error(tmp_path):
-    r = subprocess.run([sys.executable, "train.py", "device=cuda", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "no CUDA GPU" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+def test_device_cuda_without_a_gpu_is_a_one_line_error(tmp_path, capsys):
+    fails_in_process(lambda: train_main("device=cuda", run_dir=tmp_path), "no CUDA GPU", capsys)

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import json
 
+from armnet_rl.lab import summary
 from test_training import SMALL, _cli
 
 
-def test_multirun_grid_and_summary(tmp_path, photo):
+def test_multirun_grid_and_summary(tmp_path, photo, capsys):
     sweep = tmp_path / "grid"
     r = _cli("train.py", "-m", "model=ann,sigma_delta", "seq=fixed,variable", "train.frames=160", *SMALL, *photo,
              f"hydra.sweep.dir={sweep}", timeout=600)
@@ -15,11 +16,12 @@ def test_multirun_grid_and_summary(tmp_path, photo):
     assert len(evals) == 4
     combos = {(json.loads(p.read_text())["model"], json.loads(p.read_text())["seq"]) for p in evals}
     assert combos == {(m, s) for m in ("ann", "sigma_delta") for s in ("fixed", "variable")}
-    r = _cli("-m", "armnet_rl.lab.summary", f"dir={sweep}")
-    assert r.returncode == 0, r.stderr
+    # The summary in this process, as its __main__ runs it (from a new interpreter: test_reliability).
+    capsys.readouterr()
+    assert summary.main([f"dir={sweep}"]) == 0
     md = (sweep / "summary.md").read_text()
     assert md.count("| ok |") == 4 and (sweep / "summary.csv").is_file()
-    assert md == r.stdout
+    assert md == capsys.readouterr().out
 
 
 def test_a_failing_job_does_not_lose_the_others(tmp_path, photo):
@@ -29,7 +31,7 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, photo):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "1 job(s) of the sweep failed" in r.stderr.strip().splitlines()[-1] and "model.threshold=-1" in r.stderr
     assert len(list(sweep.glob("*/eval.json"))) == 1
-    r = _cli("-m", "armnet_rl.lab.summary", f"dir={sweep}")
+    assert summary.main([f"dir={sweep}"]) == 0
     md = (sweep / "summary.md").read_text()
     assert md.count("| ok |") == 1 and "failed: model.threshold=-1" in md
 

@@ -13,11 +13,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from armnet_rl.cli import exit_on_user_error
-from armnet_rl.config import validate
 from armnet_rl.errors import DivergedError
 from conftest import evaluate_main, fails_in_process
-from test_training import ROOT, SMALL, make_cfg
+from test_training import ROOT, SMALL, make_cfg, train_main
 
 RUN = ["model=ann", "seq=fixed", "train.frames=800", *SMALL, "train.checkpoint_every_frames=80"]
 KEYS = ("success_rate", "mean_error_cm", "median_error_cm", "mean_steps", "frames")
@@ -48,9 +46,11 @@ def _wait_for(pred, proc, timeout=240.0, poll=0.0005):
 
 
 def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo):
-    full = _start(tmp_path / "full", photo_args=photo)
-    assert full.wait(timeout=600) == 0, full.stderr.read()[-2000:]
-    expected = json.loads((tmp_path / "full" / "eval.json").read_text())
+    from armnet_rl.training import run
+
+    # The uninterrupted run in this process, the killed ones through train.py: one torch thread
+    # in both, so the same seed gives the same numbers.
+    expected = run(make_cfg(*RUN, *photo), tmp_path / "full")
 
     run_dir = tmp_path / "killed"
     ck = run_dir / "checkpoints"
@@ -58,18 +58,21 @@ def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo)
     proc = _start(run_dir, photo_args=photo)
     writing = lambda: ck.is_dir() and any(p.name.startswith(".") for p in ck.iterdir())  # noqa: E731
     # Catching the write window is best effort (it lasts milliseconds); the checks below hold either way.
-    _wait_for(lambda: (ck / "last.pt").is_file() and writing(), proc)
+    # Polled fast only from the first checkpoint on, so as not to take the start-up's CPU.
+    _wait_for(lambda: (ck / "last.pt").is_file(), proc, poll=0.05)
+    _wait_for(writing, proc)
     proc.kill()
     proc.wait()
     assert (ck / "last.pt").is_file(), "the run ended before its first checkpoint"
     first = _checkpoint_ok(run_dir)
-    # 2 and 3: resume, kill in the middle of work at two other moments.
-    for delay in (6.0, 9.0):
-        proc = _start(run_dir, "resume=true", photo_args=photo)
-        time.sleep(delay)
-        proc.kill()
-        proc.wait()
-        assert _checkpoint_ok(run_dir) >= first
+    # 2: resume, and kill in the middle of work: as soon as the resumed run has written a
+    # checkpoint of its own, while it collects the next batch (whatever this machine's start-up time).
+    written = (ck / "last.pt").stat().st_mtime_ns
+    proc = _start(run_dir, "resume=true", photo_args=photo)
+    assert _wait_for(lambda: (ck / "last.pt").stat().st_mtime_ns != written, proc, poll=0.01), proc.stderr.read()[-2000:]
+    proc.kill()
+    proc.wait()
+    assert _checkpoint_ok(run_dir) > first
     # Finally let it finish.
     proc = _start(run_dir, "resume=true", photo_args=photo)
     out, err = proc.communicate(timeout=600)
@@ -81,7 +84,7 @@ def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo)
 def test_sigterm_writes_a_checkpoint_and_says_how_to_resume(tmp_path, photo):
     run_dir = tmp_path / "run"
     proc = _start(run_dir, "train.frames=100000", photo_args=photo)
-    assert _wait_for(lambda: (run_dir / "checkpoints" / "last.pt").is_file(), proc)
+    assert _wait_for(lambda: (run_dir / "checkpoints" / "last.pt").is_file(), proc, poll=0.05)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0
@@ -114,6 +117,7 @@ def test_a_job_slurm_restarted_resumes_from_its_checkpoint(tmp_path, photo):
     r = subprocess.run([sys.executable, "train.py", *RUN, *photo, "train.frames=160", f"hydra.run.dir={fresh}"],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "resuming" not in r.stderr and (fresh / "eval.json").is_file()
+    assert (fresh / ".hydra" / "config.yaml").is_file()  # Hydra's record of the run's config
 
 
 def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(tmp_path, photo):
@@ -138,16 +142,6 @@ def _cli_fails(args, match, tmp_path):
     assert lines and match in lines[-1], r.stderr[-1500:]
     assert "Traceback" not in r.stderr
     return r
-
-
-def train_main(*overrides, run_dir):
-    """What ``train.py``'s task does before training, in this process: validate, then run."""
-    from armnet_rl.training import run
-
-    cfg = make_cfg(*overrides)
-    with exit_on_user_error():
-        validate(cfg)
-        run(cfg, run_dir)
 
 
 @pytest.fixture()

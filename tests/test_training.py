@@ -12,8 +12,9 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from armnet_rl.config import register
-from conftest import assert_matches_golden, evaluate_main, fails_in_process
+from armnet_rl.cli import exit_on_user_error
+from armnet_rl.config import register, validate
+from conftest import assert_matches_golden, evaluate_main, fails_in_process, train_script
 
 ROOT = Path(__file__).resolve().parents[1]
 register()
@@ -294,20 +295,51 @@ def _cli(*args, timeout=300):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
 
 
+def train_main(*overrides, run_dir):
+    """What ``train.py``'s task does before training, in this process: validate, then run."""
+    from armnet_rl.training import run
+
+    cfg = make_cfg(*overrides)
+    with exit_on_user_error():
+        if not cfg.resume:  # a resume validates the run's saved config instead
+            validate(cfg)
+        run(cfg, run_dir)
+
+
+# Hydra refuses these before the task starts: a group's option, a value's type or choice, a key
+# that is not in the config. In this process through train.py's __main__, one through a new interpreter.
 @pytest.mark.parametrize(
     "args, match",
     [
         (["model=spiking"], "model"),
         (["train.frames=abc"], "train.frames"),
-        (["train.frames=0"], "train.frames=0"),
-        (["optim.lr=-1"], "optim.lr=-1"),
         (["env.scenario=middle"], "env.scenario=middle: Invalid value 'middle', expected one of [far, close, varying]"),
         (["model.dense_activation=gelu"], "expected one of [tanh, relu]"),
         (["trian.frames=10"], "trian"),
+        (["env.scene.style=shiny"], "expected one of [plain, hard, decoys, decoys_wide]"),
+        (["env.stop_action=maybe"], "env.stop_action"),
+    ],
+)
+def test_a_config_hydra_refuses_exits_2_with_one_line(tmp_path, args, match, capsys):
+    fails_in_process(lambda: train_script(*args, f"hydra.run.dir={tmp_path}/run"), match, capsys)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_config_hydra_refuses_exits_2_with_one_line_from_a_new_interpreter(tmp_path):
+    r = _cli("train.py", "seq=bogus", f"hydra.run.dir={tmp_path}/run")
+    assert r.returncode == 2, r.stderr
+    assert "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+# The task's validation refuses these (train.py's CLI on such values: test_reliability).
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["train.frames=0"], "train.frames=0"),
+        (["optim.lr=-1"], "optim.lr=-1"),
         (["+trian.frames=10"], "trian is not a config key: the config has env, model"),
         (["+train.frmes=10"], "train.frmes is not a config key: train has frames"),
-        (["seq=bogus"], "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable"),
-        (["env.scene.style=shiny"], "expected one of [plain, hard, decoys, decoys_wide]"),
         (["env.scene.panels=[plain-0:2]"], "env.scene.panels=['plain-0:2'] needs env.scene.px_per_cm (e.g. 20): got None"),
         (["env.scene.panels=[plain-0:3,plain-1]", "env.scene.px_per_cm=20"], "expected each panel once"),
         (["eval.panels=[hard-1,shiny-3]"], "eval.panels entry 'shiny-3' is not valid: expected STYLE-SEED or STYLE-FROM:TO"),
@@ -317,31 +349,28 @@ def _cli(*args, timeout=300):
         (["env.scene.image=a.jpg", "env.scene.annotation=a.yaml", "env.scene.style=hard"],
          "env.scene.seed, .style and .panels are the built-in panel's"),
         (["loss.n_steps=0"], "loss.n_steps=0 is not valid: expected a number > 0"),
-        (["env.stop_action=maybe"], "env.stop_action"),
         (["exploration.random_stop=0.1"], "exploration.random_stop=0.1 is not valid without a stop action"),
         (["env.stop_action=true", "exploration.random_stop=2"], "exploration.random_stop=2.0 is not valid: expected a number in [0, 1] or null"),
+        (["model=sigma_delta", "seq=variable", "seq.max_len=null"], "seq.window"),
     ],
 )
-def test_bad_config_exits_2_with_a_clear_message(tmp_path, args, match):
-    r = _cli("train.py", *args, f"hydra.run.dir={tmp_path}/run")
-    assert r.returncode == 2, r.stderr
-    assert match in r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+def test_a_bad_value_exits_2_with_one_line(tmp_path, args, match, capsys):
+    fails_in_process(lambda: train_main(*args, run_dir=tmp_path / "run"), match, capsys)
 
 
-def test_resume_without_checkpoint_exits_2(tmp_path):
-    r = _cli("train.py", "resume=true", f"hydra.run.dir={tmp_path}/empty")
-    assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+def test_resume_without_checkpoint_exits_2(tmp_path, capsys):
+    fails_in_process(lambda: train_main("resume=true", run_dir=tmp_path / "empty"), "no checkpoint", capsys)
 
 
 def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo, capsys):
+    # In this process (evaluate.py from a new interpreter: test_deploy, test_reliability).
     run = tmp_path / "run"
-    r = _cli("train.py", "model=sigma_delta", "seq=fixed", "train.frames=160", *SMALL, *photo, f"hydra.run.dir={run}")
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert (run / ".hydra" / "config.yaml").is_file() and (run / "eval.json").is_file()
-    r = _cli("evaluate.py", f"run={run}", "seq=variable", "eval.starts=12")
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "centred" in r.stdout and (run / "eval_far_variable.json").is_file()
+    train_main("model=sigma_delta", "seq=fixed", "train.frames=160", *SMALL, *photo, run_dir=run)
+    assert (run / "eval.json").is_file()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main(f"run={run}", "seq=variable", "eval.starts=12")
+    assert exc.value.code == 0 and "centred" in capsys.readouterr().out and (run / "eval_far_variable.json").is_file()
     ev = json.loads((run / "eval_far_variable.json").read_text())
     assert ev["seq"] == "variable" and ev["n_starts"] == 12
     with pytest.raises(SystemExit) as exc:  # the policy with a memory of its points: its own file
@@ -374,17 +403,16 @@ def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path
     """env.scene.panels: episodes drawn on several built-in panels; eval.panels: the grid of each
     held-out panel in eval.json; evaluate.py on another panel, or on a photo, writes its own file."""
     run = tmp_path / "run"
-    r = _cli("train.py", "model=ann", "env.scene.panels=[plain-0:2]", "env.scene.px_per_cm=10", "eval.panels=[plain-2,hard-0]",
-             "train.frames=160", *SMALL, f"hydra.run.dir={run}")
-    assert r.returncode == 0, r.stderr[-2000:]
+    train_main("model=ann", "env.scene.panels=[plain-0:2]", "env.scene.px_per_cm=10", "eval.panels=[plain-2,hard-0]",
+               "train.frames=160", *SMALL, run_dir=run)
     ev = json.loads((run / "eval.json").read_text())
     assert ev["scene"] == "builtin-0" and ev["train_panels"] == ["plain-0", "plain-1"]
     assert set(ev["by_panel"]) == {"plain-2", "hard-0"}
     assert all(v["n_starts"] == 24 for v in ev["by_panel"].values())
     # Each panel on its own grid: the hard panel's target is elsewhere, so its lattice limit is too.
     assert ev["by_panel"]["hard-0"]["lattice_limit_cm"] != ev["by_panel"]["plain-2"]["lattice_limit_cm"]
-    r = _cli("evaluate.py", f"run={run}", "env.scene.style=hard", "env.scene.seed=0", "eval.starts=12")
-    assert r.returncode == 0, r.stderr[-2000:]
+    with pytest.raises(SystemExit, match="0"):
+        evaluate_main(f"run={run}", "env.scene.style=hard", "env.scene.seed=0", "eval.starts=12")
     other = json.loads((run / "eval_far_fixed_builtin-hard-0.json").read_text())
     assert other["scene"] == "builtin-hard-0" and other["n_starts"] == 12
     assert not (run / "eval_far_fixed.json").exists()  # the run's own panel's file is left alone
@@ -498,12 +526,6 @@ def test_a_stateful_policy_acts_through_the_warm_up_so_the_learner_q_is_the_acti
         p.collector.shutdown()
     assert ended >= 8 and len(warm_up) == 1
     assert warm_up[0] < 0.5  # random actions in the warm-up (a quarter agree with greedy by chance)
-
-
-def test_robot_mode_needs_a_learner_window(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "train.py"), "model=sigma_delta", "seq=variable", "seq.max_len=null",
-                        f"hydra.run.dir={tmp_path}", "progress=false"], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "seq.window" in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("learner", ["window", "stored"])

@@ -56,6 +56,9 @@ def exit_on_user_error(hydra_errors: bool = False, job_dir=None):
     global _task_started
     held = None
     if hydra_errors:
+        # A new Hydra call: no task of it has started (a process that ran an earlier one, as a
+        # test session does, would otherwise take Hydra's refusal for a bug in that task).
+        _task_started = False
         held = sys.stderr = _HeldStderr(sys.stderr)
     else:
         _task_started = True  # the inner guard, inside the task function
