@@ -17,7 +17,7 @@ from armnet_rl.deploy import main as deploy_main
 from armnet_rl.reevaluate import reevaluate
 from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
                               run_protocol)
-from conftest import fails_in_process
+from conftest import evaluate_main, fails_in_process
 from test_training import ROOT, SMALL, make_cfg
 
 
@@ -210,13 +210,13 @@ def test_robot_protocol_and_cli(trained_run, small_scene, capsys):
     assert len(res["final_distance_cm"]) == 8 and all(len(p) <= 11 for p in res["paths"])
     # A clean arm lands exactly on its lattice, so no start ends below what 10 steps can reach.
     assert all(f >= lim - 1e-9 for f, lim in zip(res["final_distance_cm"], res["reach_limit_cm"]))
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.deploy", f"run={trained_run}", "starts=4"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
+    # The command in this process, as its __main__ runs it (a new interpreter's exit code 2: below).
+    capsys.readouterr()
+    assert deploy_main([f"run={trained_run}", "starts=4"]) == 0
     report = json.loads((trained_run / "robot_protocol.json").read_text())
     assert report["starts"] == 4 and {"clean", "with_faults"} <= set(report)
     assert len(report["clean"]["moves"]) == 4 and all(0 <= report["clean"][k] <= 1 for k in ("moves_closer", "moves_steepest"))
-    assert (trained_run / "robot_protocol.png").is_file() and "with faults" in r.stdout
+    assert (trained_run / "robot_protocol.png").is_file() and "with faults" in capsys.readouterr().out
     # Another seed of the faults and the sway: its own files, the default's left as they were.
     assert deploy_main([f"run={trained_run}", "starts=4", "seed=3"]) == 0
     other = json.loads((trained_run / "robot_protocol_seed3.json").read_text())
@@ -272,9 +272,10 @@ def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
     """pretrained/far_variable_sparse: config + best.pt, no training state; evaluate.py and the
     controller load it on a fresh clone."""
     run = _copy_shipped("far_variable_sparse", tmp_path)
-    r = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), f"run={run}", "eval.starts=40"], capture_output=True,
-                       text=True, timeout=300, cwd=ROOT)
-    assert r.returncode == 0, r.stderr
+    # evaluate.py in this process, as its __main__ runs it (from a new interpreter: test_reliability).
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main(f"run={run}", "eval.starts=40")
+    assert exc.value.code == 0
     res = json.loads((run / "eval_far_variable.json").read_text())
     assert res["success_rate"] >= 0.95 and res["synops_exact_per_decision"] < res["ann_macs_per_decision"] / 5
     ctl = ArmController(run)
