@@ -23,6 +23,7 @@ import torch  # noqa: E402
 import yaml  # noqa: E402
 from hydra.core.global_hydra import GlobalHydra  # noqa: E402
 
+from armnet_rl import training  # noqa: E402
 from armnet_rl.allocator import tune_malloc  # noqa: E402
 from armnet_rl.cli import exit_on_user_error  # noqa: E402
 from armnet_rl.scene import builtin_panel  # noqa: E402
@@ -115,14 +116,19 @@ def fails_in_process(entry, match, capsys):
 
 def train_script(*argv):
     """``python train.py ARGV`` in this process: the script's ``__main__`` block, Hydra's command line
-    included (``runpy``). For what Hydra refuses before the task starts; a task that starts would
-    set up Hydra's job logging in this process."""
-    old = sys.argv
-    sys.argv = ["train.py", *argv]
+    included (``runpy``). Only for what Hydra refuses before the task starts: should the task start,
+    its training is refused (exit 1 with a traceback), so that a value Hydra wrongly accepts fails
+    the test instead of training in it. Under a tracer (a debugger, coverage) Hydra raises its
+    error instead of exiting, and these cases fail."""
+    def refused(cfg, run_dir):
+        raise RuntimeError(f"train.py's task started on {argv}: Hydra accepted the config")
+
+    old, old_run = sys.argv, training.run  # train.py's task imports run() from armnet_rl.training
+    sys.argv, training.run = ["train.py", *argv], refused
     try:
         runpy.run_path(str(Path(__file__).resolve().parents[1] / "train.py"), run_name="__main__")
     finally:
-        sys.argv = old
+        sys.argv, training.run = old, old_run
         GlobalHydra.instance().clear()  # as a new interpreter would have it; compose() needs it clear
 
 

@@ -2,15 +2,17 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
-from armnet_rl.lab.bench import __main__ as bench
 
-
-def test_bench_train_times_the_loop_and_the_networks_share_of_it(capsys):
-    # In this process, as the bench's __main__ runs it (its JSON on stdout from a new interpreter: test_peer).
-    capsys.readouterr()
-    assert bench.main(["train", "frames=320", "threads=1", "only=ann/fixed,sigma_delta/robot"]) == 0
-    out = json.loads(capsys.readouterr().out)
+def test_bench_train_times_the_loop_and_the_networks_share_of_it():
+    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "train", "frames=320", "threads=1",
+                        "only=ann/fixed,sigma_delta/robot"],
+                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout)
     assert set(out) == {"ann/fixed", "sigma_delta/robot", "threads", "load_average_1min", "machine"}
     assert out["machine"]["cores"] >= 1 and out["machine"]["matmul_gflops_1thread"] > 0 and out["machine"]["cpu"]
     for combo in ("ann/fixed", "sigma_delta/robot"):

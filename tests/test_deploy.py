@@ -17,7 +17,7 @@ from armnet_rl.deploy import main as deploy_main
 from armnet_rl.reevaluate import reevaluate
 from armnet_rl.deploy import (ArmController, SimulatedArm, SimulatedCamera, edge_starts, reach_limit_cm,
                               run_protocol)
-from conftest import evaluate_main, fails_in_process
+from conftest import fails_in_process
 from test_training import ROOT, SMALL, make_cfg
 
 
@@ -272,10 +272,9 @@ def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
     """pretrained/far_variable_sparse: config + best.pt, no training state; evaluate.py and the
     controller load it on a fresh clone."""
     run = _copy_shipped("far_variable_sparse", tmp_path)
-    # evaluate.py in this process, as its __main__ runs it (from a new interpreter: test_reliability).
-    with pytest.raises(SystemExit) as exc:
-        evaluate_main(f"run={run}", "eval.starts=40")
-    assert exc.value.code == 0
+    r = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), f"run={run}", "eval.starts=40"], capture_output=True,
+                       text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
     res = json.loads((run / "eval_far_variable.json").read_text())
     assert res["success_rate"] >= 0.95 and res["synops_exact_per_decision"] < res["ann_macs_per_decision"] / 5
     ctl = ArmController(run)

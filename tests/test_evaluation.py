@@ -113,8 +113,9 @@ def test_each_chunk_of_starts_is_freed_before_the_next(tmp_path, photo):
     assert alive == [before + 1] * 3 and after == before
 
 
-def test_the_eval_bench_reports_each_grid(capsys):
-    # In this process, as the bench's __main__ runs it.
+def test_the_eval_bench_reports_each_grid(capsys, monkeypatch):
+    # In this process, as the bench's __main__ runs it (which sets this for the process; undone after).
+    monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")
     capsys.readouterr()
     assert bench.main(["eval", "starts=8", "batch=4", "panels=plain-1", "threads=1"]) == 0
     out = json.loads(capsys.readouterr().out)

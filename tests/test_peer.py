@@ -35,9 +35,11 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
     assert set(out["machine"]) == {"cpu", "cores", "matmul_gflops_1thread"}  # once, from the parent
 
 
-def test_peer_bench_refuses_bad_options(capsys):
+def test_peer_bench_refuses_bad_options(capsys, monkeypatch):
     # In this process, before any side starts (the bench's exit code 2 through a new interpreter: test_reliability).
     from armnet_rl.lab.bench import __main__ as bench
+
+    monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
 
     fails_in_process(lambda: bench.main(["peer", "frames=0"]),
                      "error: python -m armnet_rl.lab.bench peer: frames=0 is not valid: expected a number >= 1", capsys)

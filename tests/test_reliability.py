@@ -45,6 +45,12 @@ def _wait_for(pred, proc, timeout=240.0, poll=0.0005):
     return False
 
 
+def _stopped(proc) -> str:
+    """The end of a training process's stderr, once it is killed (a wait that ran out must not hang)."""
+    proc.kill()
+    return proc.communicate()[1][-2000:]
+
+
 def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo):
     from armnet_rl.training import run
 
@@ -54,22 +60,28 @@ def test_sigkill_at_any_moment_then_resume_equals_uninterrupted(tmp_path, photo)
 
     run_dir = tmp_path / "killed"
     ck = run_dir / "checkpoints"
-    # 1: kill while a checkpoint is being written (its temporary file or buffer dir exists).
+    # 1: kill while a checkpoint is being written (its temporary file or buffer dir exists). The
+    # write lasts milliseconds: polled fast, from the first checkpoint on (the start-up keeps its
+    # CPU); should four more checkpoints pass unseen, the kill comes right after the fourth.
     proc = _start(run_dir, photo_args=photo)
     writing = lambda: ck.is_dir() and any(p.name.startswith(".") for p in ck.iterdir())  # noqa: E731
-    # Catching the write window is best effort (it lasts milliseconds); the checks below hold either way.
-    # Polled fast only from the first checkpoint on, so as not to take the start-up's CPU.
-    _wait_for(lambda: (ck / "last.pt").is_file(), proc, poll=0.05)
-    _wait_for(writing, proc)
+    assert _wait_for(lambda: (ck / "last.pt").is_file(), proc, poll=0.05), _stopped(proc)
+    seen = set()
+
+    def writing_or_four_later():
+        seen.add((ck / "last.pt").stat().st_mtime_ns)  # replaced atomically: always there
+        return writing() or len(seen) > 4
+
+    _wait_for(writing_or_four_later, proc)
     proc.kill()
     proc.wait()
-    assert (ck / "last.pt").is_file(), "the run ended before its first checkpoint"
     first = _checkpoint_ok(run_dir)
+    assert first <= 480, first  # checkpoints every 80 frames: at least four more of the 800 to come
     # 2: resume, and kill in the middle of work: as soon as the resumed run has written a
-    # checkpoint of its own, while it collects the next batch (whatever this machine's start-up time).
+    # checkpoint of its own (whatever this machine's start-up time), while it works on the next batch.
     written = (ck / "last.pt").stat().st_mtime_ns
     proc = _start(run_dir, "resume=true", photo_args=photo)
-    assert _wait_for(lambda: (ck / "last.pt").stat().st_mtime_ns != written, proc, poll=0.01), proc.stderr.read()[-2000:]
+    assert _wait_for(lambda: (ck / "last.pt").stat().st_mtime_ns != written, proc, poll=0.01), _stopped(proc)
     proc.kill()
     proc.wait()
     assert _checkpoint_ok(run_dir) > first
@@ -134,13 +146,12 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(
 
 # ---------------------------------------------------------------------- bad input from the command line
 def _cli_fails(args, match, tmp_path):
-    """``python ARGS`` in a new interpreter ends with exit code 2 and ``match`` in its last line."""
+    """``python ARGS`` in a new interpreter ends with exit code 2 and one line on stderr, holding ``match``."""
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     r = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 2, (r.returncode, r.stderr[-1500:])
     lines = [l for l in r.stderr.splitlines() if l.strip()]
-    assert lines and match in lines[-1], r.stderr[-1500:]
-    assert "Traceback" not in r.stderr
+    assert len(lines) == 1 and match in lines[0], r.stderr[-1500:]
     return r
 
 
@@ -237,10 +248,11 @@ def io_bytes(data: bytes):
     return io.BytesIO(data)
 
 
-def test_bench_and_summary_refuse_bad_arguments(tmp_path, capsys):
+def test_bench_and_summary_refuse_bad_arguments(tmp_path, capsys, monkeypatch):
     from armnet_rl.lab import summary
     from armnet_rl.lab.bench import __main__ as bench
 
+    monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
     _cli_fails(["-m", "armnet_rl.lab.bench", "gpu"], "bench command must be one of", tmp_path)
     _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory", tmp_path)
     fails_in_process(lambda: bench.main(["replay", "capacity=0"]), "capacity=0 is not valid: expected a number >= 1",

@@ -363,7 +363,7 @@ def test_resume_without_checkpoint_exits_2(tmp_path, capsys):
 
 
 def test_evaluate_cli_reevaluates_a_run_in_another_mode(tmp_path, photo, capsys):
-    # In this process (evaluate.py from a new interpreter: test_deploy, test_reliability).
+    # In this process (evaluate.py from a new interpreter: the shipped policy in test_deploy, bad input in test_reliability).
     run = tmp_path / "run"
     train_main("model=sigma_delta", "seq=fixed", "train.frames=160", *SMALL, *photo, run_dir=run)
     assert (run / "eval.json").is_file()
@@ -411,14 +411,16 @@ def test_a_run_trains_on_several_panels_and_is_evaluated_on_unseen_ones(tmp_path
     assert all(v["n_starts"] == 24 for v in ev["by_panel"].values())
     # Each panel on its own grid: the hard panel's target is elsewhere, so its lattice limit is too.
     assert ev["by_panel"]["hard-0"]["lattice_limit_cm"] != ev["by_panel"]["plain-2"]["lattice_limit_cm"]
-    with pytest.raises(SystemExit, match="0"):
+    with pytest.raises(SystemExit) as exc:
         evaluate_main(f"run={run}", "env.scene.style=hard", "env.scene.seed=0", "eval.starts=12")
+    assert exc.value.code == 0
     other = json.loads((run / "eval_far_fixed_builtin-hard-0.json").read_text())
     assert other["scene"] == "builtin-hard-0" and other["n_starts"] == 12
     assert not (run / "eval_far_fixed.json").exists()  # the run's own panel's file is left alone
     # A photo gets a file of its own name (the plain panel 0's style and seed, as a photo's config has).
-    with pytest.raises(SystemExit, match="0"):
+    with pytest.raises(SystemExit) as exc:
         evaluate_main(f"run={run}", *photo, "env.scene.panels=[]", "eval.panels=[]", "eval.starts=12")
+    assert exc.value.code == 0
     assert json.loads((run / "eval_far_fixed_panel.json").read_text())["scene"] == photo[0].split("=", 1)[1]
     assert not (run / "eval_far_fixed.json").exists()
 
