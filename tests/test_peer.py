@@ -2,22 +2,22 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
+from armnet_rl.lab.bench import __main__ as bench
 from conftest import fails_in_process
-from test_training import ROOT
 
 pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' extra: pip install -e '.[peer]'")
 
 
-def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.bench", "peer", "frames=1200", "eval_every=600",
-                        "eval_starts=16"], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout)
+def test_peer_bench_trains_both_with_the_same_network_and_reports_each(capsys, monkeypatch):
+    # The parent in this process, as the bench's __main__ runs it (its two sides are new interpreters;
+    # a bench's stdout from a new interpreter: test_bench_train).
+    monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
+    capsys.readouterr()
+    assert bench.main(["peer", "frames=1200", "eval_every=600", "eval_starts=16"]) == 0
+    out = json.loads(capsys.readouterr().out)
     sb3, ours = out["sb3"], out["armnet_rl"]
     # The same ArmNet shape on both sides, the same frames (this project's in whole collector batches).
     assert sb3["parameters"] == ours["parameters"] == 197_088
@@ -37,8 +37,6 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each():
 
 def test_peer_bench_refuses_bad_options(capsys, monkeypatch):
     # In this process, before any side starts (the bench's exit code 2 through a new interpreter: test_reliability).
-    from armnet_rl.lab.bench import __main__ as bench
-
     monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
 
     fails_in_process(lambda: bench.main(["peer", "frames=0"]),
