@@ -32,10 +32,12 @@ def test_loop_spread_is_how_much_nearer_the_target_the_loops_nearest_point_is():
     assert loop_spread_cm(path, steps=22, target_px=target, px_per_cm=100.0, last=21) == pytest.approx(5.0 - 0.99)
 
 
-def test_diagnosis_of_a_shipped_policy(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "armnet_rl.lab.diagnose", "run=pretrained/far_ann", "eval.starts=48",
-                        f"out={tmp_path}", "max_paths=5"], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+def test_diagnosis_of_a_shipped_policy(tmp_path, capsys):
+    # In this process, as diagnose's __main__ runs it (through a new interpreter: the bad input below).
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        _diagnose_main([f"run={ROOT / 'pretrained' / 'far_ann'}", "eval.starts=48", f"out={tmp_path}", "max_paths=5"])
+    assert exc.value.code == 0
     d = json.loads((tmp_path / "diagnosis.json").read_text())
     assert d["n_starts"] == 48 and (tmp_path / "diagnosis.png").stat().st_size > 10_000
     assert len(d["failing"]) == round((1 - d["success_rate"]) * 48)
@@ -44,7 +46,7 @@ def test_diagnosis_of_a_shipped_policy(tmp_path):
     assert d["mean_excess_steps"] >= 0 and d["mean_steps"] >= d["mean_fewest_steps"] - d["mean_excess_steps"] - 1e-9
     # The shipped far ANN centres 99.5% of its grid (eval.json): its first moves mostly go the right way.
     assert d["first_move_closer"] > 0.9
-    assert "centred of 48 starts" in r.stdout
+    assert "centred of 48 starts" in capsys.readouterr().out
 
 
 def test_bad_input_is_one_line_and_exit_2(capsys):
