@@ -11,6 +11,7 @@ import json
 import math
 import os
 import runpy
+import subprocess
 import sys
 from pathlib import Path
 
@@ -23,7 +24,6 @@ import torch  # noqa: E402
 import yaml  # noqa: E402
 from hydra.core.global_hydra import GlobalHydra  # noqa: E402
 
-from armnet_rl import training  # noqa: E402
 from armnet_rl.allocator import tune_malloc  # noqa: E402
 from armnet_rl.cli import exit_on_user_error  # noqa: E402
 from armnet_rl.scene import builtin_panel  # noqa: E402
@@ -98,11 +98,12 @@ def _flat(d, prefix=""):
     return out
 
 
-# ---------------------------------------------------------------------- the tools' bad input, in this process
+# ---------------------------------------------------------------------- the tools' bad input
 def fails_in_process(entry, match, capsys):
     """``entry()``, a tool's entry point as its ``__main__`` calls it, run in this process, ends with
     exit code 2 and one line on stderr holding ``match``. Each tool keeps one case through a new
-    interpreter (``_cli_fails``); the others run here, where starting one costs 8 s on 2 busy cores."""
+    interpreter (:func:`fails_in_new_interpreter`); the others run here, where starting one costs
+    4-9 s of imports on a 2-core machine."""
     capsys.readouterr()
     try:
         code = entry()
@@ -114,12 +115,27 @@ def fails_in_process(entry, match, capsys):
     assert len(lines) == 1 and match in lines[0], err[-1500:]
 
 
+def fails_in_new_interpreter(args, match):
+    """``python ARGS`` in a new interpreter, from the repository, ends with exit code 2 and one line
+    on stderr holding ``match``."""
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    r = subprocess.run([sys.executable, *args], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert r.returncode == 2, (r.returncode, r.stderr[-1500:])
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and match in lines[0], r.stderr[-1500:]
+    return r
+
+
 def train_script(*argv):
     """``python train.py ARGV`` in this process: the script's ``__main__`` block, Hydra's command line
     included (``runpy``). Only for what Hydra refuses before the task starts: should the task start,
     its training is refused (exit 1 with a traceback), so that a value Hydra wrongly accepts fails
     the test instead of training in it. Under a tracer (a debugger, coverage) Hydra raises its
     error instead of exiting, and these cases fail."""
+    # Imported here, not at the top: `pytest tests/test_scene.py` alone need not load TorchRL (~5 s).
+    from armnet_rl import training
+
     def refused(cfg, run_dir):
         raise RuntimeError(f"train.py's task started on {argv}: Hydra accepted the config")
 

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from armnet_rl.errors import DivergedError
-from conftest import evaluate_main, fails_in_process
+from conftest import evaluate_main, fails_in_new_interpreter, fails_in_process
 from test_training import ROOT, SMALL, make_cfg, train_main
 
 RUN = ["model=ann", "seq=fixed", "train.frames=800", *SMALL, "train.checkpoint_every_frames=80"]
@@ -145,16 +145,6 @@ def test_non_finite_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(
 
 
 # ---------------------------------------------------------------------- bad input from the command line
-def _cli_fails(args, match, tmp_path):
-    """``python ARGS`` in a new interpreter ends with exit code 2 and one line on stderr, holding ``match``."""
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    r = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
-    assert r.returncode == 2, (r.returncode, r.stderr[-1500:])
-    lines = [l for l in r.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and match in lines[0], r.stderr[-1500:]
-    return r
-
-
 @pytest.fixture()
 def bad_files(tmp_path):
     import cv2
@@ -210,8 +200,8 @@ def test_train_refuses_bad_scenes_and_values(bad_files, image, annotation, extra
 ])
 def test_train_cli_refuses_a_bad_scene_and_a_bad_value(bad_files, image, extra, match):
     run_dir = bad_files / "run"
-    _cli_fails(["train.py", f"env.scene.image={bad_files / image}", f"env.scene.annotation={bad_files / 'ok.yaml'}",
-                *extra, f"hydra.run.dir={run_dir}", "progress=false"], match, bad_files)
+    fails_in_new_interpreter(["train.py", f"env.scene.image={bad_files / image}", f"env.scene.annotation={bad_files / 'ok.yaml'}",
+                *extra, f"hydra.run.dir={run_dir}", "progress=false"], match)
     assert not (run_dir / "eval.json").exists() and not (run_dir / "checkpoints").exists()
 
 
@@ -223,8 +213,8 @@ def test_truncated_or_foreign_checkpoints_are_refused(tmp_path, photo, capsys):
     last = run_dir / "checkpoints" / "last.pt"
     data = last.read_bytes()
     last.write_bytes(data[: len(data) // 3])
-    _cli_fails(["train.py", "resume=true", f"hydra.run.dir={run_dir}"], "not a readable checkpoint", tmp_path)
-    _cli_fails(["evaluate.py", f"run={run_dir}"], "not a readable checkpoint", tmp_path)
+    fails_in_new_interpreter(["train.py", "resume=true", f"hydra.run.dir={run_dir}"], "not a readable checkpoint")
+    fails_in_new_interpreter(["evaluate.py", f"run={run_dir}"], "not a readable checkpoint")
     torch.save({"weights": 1}, last)
     fails_in_process(lambda: evaluate_main(f"run={run_dir}"), "not an armnet_rl checkpoint", capsys)
     # A truncated best.pt (the weights the run reports on) is refused too.
@@ -253,8 +243,8 @@ def test_bench_and_summary_refuse_bad_arguments(tmp_path, capsys, monkeypatch):
     from armnet_rl.lab.bench import __main__ as bench
 
     monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
-    _cli_fails(["-m", "armnet_rl.lab.bench", "gpu"], "bench command must be one of", tmp_path)
-    _cli_fails(["-m", "armnet_rl.lab.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory", tmp_path)
+    fails_in_new_interpreter(["-m", "armnet_rl.lab.bench", "gpu"], "bench command must be one of")
+    fails_in_new_interpreter(["-m", "armnet_rl.lab.summary", f"dir={tmp_path / 'nothing'}"], "is not a directory")
     fails_in_process(lambda: bench.main(["replay", "capacity=0"]), "capacity=0 is not valid: expected a number >= 1",
                      capsys)
     for argv, match in [([f"dir={tmp_path}"], "holds no runs"), ([str(tmp_path)], "expected key=value"),

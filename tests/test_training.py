@@ -14,7 +14,7 @@ from hydra import compose, initialize_config_dir
 
 from armnet_rl.cli import exit_on_user_error
 from armnet_rl.config import register, validate
-from conftest import assert_matches_golden, evaluate_main, fails_in_process, train_script
+from conftest import assert_matches_golden, evaluate_main, fails_in_new_interpreter, fails_in_process, train_script
 
 ROOT = Path(__file__).resolve().parents[1]
 register()
@@ -297,13 +297,11 @@ def _cli(*args, timeout=300):
 
 def train_main(*overrides, run_dir):
     """What ``train.py``'s task does before training, in this process: validate, then run."""
-    from armnet_rl.training import run
-
     cfg = make_cfg(*overrides)
     with exit_on_user_error():
         if not cfg.resume:  # a resume validates the run's saved config instead
             validate(cfg)
-        run(cfg, run_dir)
+        run_cfg(cfg, run_dir)
 
 
 # Hydra refuses these before the task starts: a group's option, a value's type or choice, a key
@@ -326,10 +324,8 @@ def test_a_config_hydra_refuses_exits_2_with_one_line(tmp_path, args, match, cap
 
 
 def test_a_config_hydra_refuses_exits_2_with_one_line_from_a_new_interpreter(tmp_path):
-    r = _cli("train.py", "seq=bogus", f"hydra.run.dir={tmp_path}/run")
-    assert r.returncode == 2, r.stderr
-    assert "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable" in r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    fails_in_new_interpreter(["train.py", "seq=bogus", f"hydra.run.dir={tmp_path}/run"],
+                             "Could not find 'seq/bogus': Available options in 'seq': fixed, robot, variable")
 
 
 # The task's validation refuses these (train.py's CLI on such values: test_reliability).
