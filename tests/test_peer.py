@@ -11,10 +11,11 @@ from conftest import fails_in_process
 pytest.importorskip("stable_baselines3", reason="bench peer needs the 'peer' extra: pip install -e '.[peer]'")
 
 
-def test_peer_bench_trains_both_with_the_same_network_and_reports_each(capsys, monkeypatch):
+def test_peer_bench_trains_both_with_the_same_network_and_reports_each(capsys, monkeypatch, tmp_path):
     # The parent in this process, as the bench's __main__ runs it (its two sides are new interpreters;
     # a bench's stdout from a new interpreter: test_bench_train).
     monkeypatch.setenv("RL_LOGGING_LEVEL", "WARNING")  # the bench's __main__ sets it for the process; undone after
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the sides' temp dir (this process has cached its own)
     capsys.readouterr()
     assert bench.main(["peer", "frames=1200", "eval_every=600", "eval_starts=16"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -33,6 +34,7 @@ def test_peer_bench_trains_both_with_the_same_network_and_reports_each(capsys, m
     assert 1.25 * frame < ours["bytes_per_transition"] < sb3["bytes_per_transition"]
     assert out["ratio_train_s"] == pytest.approx(ours["train_s"] / sb3["train_s"], rel=0.01)
     assert set(out["machine"]) == {"cpu", "cores", "matmul_gflops_1thread"}  # once, from the parent
+    assert list(tmp_path.iterdir()) == []  # neither side leaves anything behind (SB3's logger made a folder)
 
 
 def test_peer_bench_refuses_bad_options(capsys, monkeypatch):

@@ -89,6 +89,7 @@ def run_sb3(frames: int, eval_every: int, eval_starts: int, seed: int) -> dict:
     try:
         from stable_baselines3 import DQN
         from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.logger import Logger
         from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
     except ImportError:
         raise ConfigError("bench peer needs Stable-Baselines3: pip install -e '.[peer]'") from None
@@ -126,6 +127,8 @@ def run_sb3(frames: int, eval_every: int, eval_starts: int, seed: int) -> dict:
         exploration_final_eps=cfg.exploration.eps_end, max_grad_norm=cfg.optim.max_grad_norm, seed=seed, device="cpu",
         policy_kwargs={"features_extractor_class": ArmNetFeatures, "net_arch": [], "normalize_images": True},
     )
+    # No log outputs: SB3's default logger makes a folder under the temp dir on every learn() and leaves it.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     probe = PanelCenteringVectorEnv(len(starts), scenario, scene=scene)
 
     def validate() -> float:
