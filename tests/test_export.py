@@ -317,6 +317,9 @@ def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
         netx_reference(ArmNet("sigma_delta"))
     with pytest.raises(ValueError, match=r"local contrast normalisation \(model.local_norm_px=9\) is not possible"):
         export_netx(ArmNet("sigma_delta", dense_activation="relu", local_norm_px=9), tmp_path / "x.h5")
+    # The message says what the chip would need (the README quotes it).
+    with pytest.raises(ValueError, match=r"motion_compensation=true\) is not possible: .*a 4/2/1 px roll of each conv layer's state"):
+        export_netx(ArmNet("sigma_delta", dense_activation="relu", motion_compensation=True), tmp_path / "x.h5")
     assert not (tmp_path / "x.h5").exists()
 
 
@@ -401,12 +404,14 @@ def test_export_cli(tmp_path, capsys):
     assert not (tmp_path / "netx_check.json").exists() and not list(tanh.glob("*.h5")) and not list(tanh.glob("*.json"))
 
 
-def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, photo, capsys):
-    """``netx check=N`` on a briefly trained DQN run of the deployable variant (QAT, variable
-    mode): the run's selected weights play N greedy grid episodes in PyTorch, state carried and
-    reset after max_len frames, and the simulator, fed the same frames and reset at the same
+@pytest.mark.parametrize("seq", ["variable", "robot"])
+def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, photo, capsys, seq):
+    """``netx check=N`` on a briefly trained DQN run of the deployable variant (QAT): the run's
+    selected weights play N greedy grid episodes in PyTorch, state carried and reset after max_len
+    frames (the paper's variable mode) or only at each episode's start (the robot mode, README's
+    check of ``robot_netx_l1_v64``), and the simulator, fed the same frames and reset at the same
     frames, takes PyTorch's action on >= 85% of the steps (measured: 95%; all of them with the
-    earlier full-range file, which Lava could not run). About 10 s."""
+    earlier full-range file, which Lava could not run). About 10 s each."""
     import json
 
     from armnet_rl.training import run
@@ -415,7 +420,7 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # two shared cores; this net is faster without contention
     try:
-        run(make_cfg("model=sigma_delta_netx", "seq=variable", "train.frames=160", *SMALL, *photo), tmp_path)
+        run(make_cfg("model=sigma_delta_netx", f"seq={seq}", "train.frames=160", *SMALL, *photo), tmp_path)
         capsys.readouterr()
         assert main([f"run={tmp_path}", "format=netx", "check=40"]) == 0
     finally:
@@ -425,7 +430,7 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     assert out.count("\n") == 1 and str(tmp_path / "netx_check.json") in out
     rep = json.loads((tmp_path / "netx_check.json").read_text())
     assert rep["file"] == str(tmp_path / "armnet_netx.h5") and (tmp_path / "armnet_netx.h5").is_file()
-    assert rep["episodes"] == 40 and rep["steps"] >= rep["episodes"] and rep["max_len"] == 5
+    assert rep["episodes"] == 40 and rep["steps"] >= rep["episodes"] and rep["max_len"] == (5 if seq == "variable" else None)
     # QAT trains on a finer grid than the Lava-runnable file holds (measured: 95% of the steps).
     assert 0 <= rep["agreement"] <= 1 and rep["agreement"] >= 0.85
     assert 0 <= rep["median_abs_q_diff"] <= rep["max_abs_q_diff"] and rep["max_abs_q"] > 0
@@ -433,7 +438,10 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     # file's coarser weights move the Q-values (measured: a median 0.2 of the largest |Q|).
     assert rep["median_abs_q_diff"] < 0.5 * rep["max_abs_q"]
     assert 0 <= rep["centred"] <= rep["episodes"]
-    assert rep["resets"] > rep["episodes"]  # episodes outlast max_len: the mid-episode resets are checked too
+    if seq == "variable":
+        assert rep["resets"] > rep["episodes"]  # episodes outlast max_len: the mid-episode resets are checked too
+    else:
+        assert rep["resets"] == rep["episodes"] and rep["steps"] > 5 * rep["episodes"]  # one per episode, at its start
     best = torch.load(tmp_path / "checkpoints" / "best.pt", weights_only=False)
     assert rep["selected"]["frames"] == best["frames"]  # the weights evaluate.py reports on
 
