@@ -282,6 +282,21 @@ def test_a_shipped_policy_loads_and_centres_without_training(tmp_path):
     assert ctl.step(_frames(1)[0]).q_values.shape == (4,)
 
 
+def test_the_deploy_command_runs_the_shipped_sparse_policy_as_the_readme_reports(tmp_path, capsys):
+    """``python -m armnet_rl.deploy run=pretrained/far_variable_sparse`` (pretrained/README.md's
+    second command) on a fresh clone: the robot protocol, clean and with faults and sway, ends
+    where the README says (Sparse by training, "Camera faults": 5.83 and 5.59 cm), against the
+    4.29 cm that 10 moves can reach at best. The protocol is seeded, so the figures are exact."""
+    run = _copy_shipped("far_variable_sparse", tmp_path)
+    capsys.readouterr()
+    assert deploy_main([f"run={run}"]) == 0
+    rep = json.loads((run / "robot_protocol.json").read_text())
+    assert rep["starts"] == 8 and rep["max_steps"] == 10 and round(rep["mean_reach_limit_cm"], 2) == 4.29
+    assert round(rep["clean"]["mean_final_distance_cm"], 2) == 5.83
+    assert round(rep["with_faults"]["mean_final_distance_cm"], 2) == 5.59
+    assert "clean camera: 5.83 cm, with faults: 5.59 cm" in capsys.readouterr().out
+
+
 def test_the_shipped_robot_policy_ends_each_clean_protocol_start_on_its_best_point():
     """pretrained/far_robot (the sparse robot recipe with the stop, faults on half the episodes and
     the detour cost; README, "The robot's ten steps"): through the event-driven controller and the
