@@ -97,3 +97,13 @@ def test_the_decoys_recipe_names_its_panels_and_chooses_the_weights_on_the_first
     assert "env.scene.panels=[decoys-128:256]" in other and "env.scene.seed=128" in other
     row = next(r for r in X.SUITES["panels"] if r.name == "ann_decoys128b_light_band_detour_near_200k")
     assert row.overrides == other + ("env.detour_cost=1.0", "env.near_starts=0.25")
+
+
+def test_the_pareto_figure_draws_the_sigma_delta_runs_and_nothing_without_them(tmp_path):
+    runs = [{"model": "sigma_delta", "seed": k, "synops_exact_per_decision": 1e5 * (k + 1), "success_rate": 0.99,
+             "ann_macs_per_decision": 1_612_120} for k in range(2)]
+    stats = [{"row": X.Row(f"r{i}", "robot_far", f"row {i}"), "results": runs} for i in range(12)]
+    stats.append({"row": X.Row("ann", "paper_far_ann", "ann"), "results": [{"model": "ann", "seed": 0}]})
+    path = X.pareto_figure(stats, tmp_path / "p.png")
+    assert path == tmp_path / "p.png" and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert X.pareto_figure(stats[-1:], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

@@ -776,14 +776,18 @@ def _ranges(names: list[str]) -> str:
 def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     """Grid centred against synops per decision (first frames included), one point per run, with
     the ANN's MACs and a tenth of them as lines: the accuracy-cost curve."""
-    points = [(s["row"], r) for s in stats for r in s["results"] if r.get("model") == "sigma_delta"]
-    if not points:
+    rows = [(s["row"], [r for r in s["results"] if r.get("model") == "sigma_delta"]) for s in stats]
+    rows = [(row, runs) for row, runs in rows if runs]
+    if not rows:
         return None
-    macs = points[0][1]["ann_macs_per_decision"]
+    macs = rows[0][1][0]["ann_macs_per_decision"]
     fig = Figure(figsize=(6.4, 4))
     ax = fig.subplots()
-    for i, (row, r) in enumerate(points):
-        ax.scatter(r["synops_exact_per_decision"], 100 * r["success_rate"], color=f"C{i % 10}", label=f"{row.name} s{r['seed']}")
+    # One colour and marker per row, its seeds together: ten colours times three markers stay apart.
+    for i, (row, runs) in enumerate(rows):
+        seeds = ",".join(str(r["seed"]) for r in runs)
+        ax.scatter([r["synops_exact_per_decision"] for r in runs], [100 * r["success_rate"] for r in runs],
+                   color=f"C{i % 10}", marker="os^"[i // 10 % 3], label=f"{row.name} s{seeds}")
     ax.axvline(macs, color="black", ls="--", lw=1, label=f"ANN MACs ({macs / 1e3:,.0f}k)")
     ax.axvline(macs / 10, color="grey", ls=":", lw=1, label="a tenth of them")
     ax.set_xscale("log")
