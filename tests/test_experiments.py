@@ -106,4 +106,11 @@ def test_the_pareto_figure_draws_the_sigma_delta_runs_and_nothing_without_them(t
     stats.append({"row": X.Row("ann", "paper_far_ann", "ann"), "results": [{"model": "ann", "seed": 0}]})
     path = X.pareto_figure(stats, tmp_path / "p.png")
     assert path == tmp_path / "p.png" and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # One legend entry per sigma-delta row with its seeds, each row its own colour and marker.
+    ax = X._pareto(stats).axes[0]
+    assert ax.get_legend_handles_labels()[1][:12] == [f"r{i} s0,1" for i in range(12)]
+    points = ax.collections[:12]
+    assert all(len(p.get_offsets()) == 2 for p in points)  # both seeds of each row, together
+    styles = {(tuple(p.get_facecolor()[0]), p.get_paths()[0].vertices.tobytes()) for p in points}
+    assert len(styles) == 12
     assert X.pareto_figure(stats[-1:], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

@@ -318,7 +318,7 @@ def test_netx_export_refuses_tanh_and_ann_nets(tmp_path):
     with pytest.raises(ValueError, match=r"local contrast normalisation \(model.local_norm_px=9\) is not possible"):
         export_netx(ArmNet("sigma_delta", dense_activation="relu", local_norm_px=9), tmp_path / "x.h5")
     # The message says what the chip would need (the README quotes it).
-    with pytest.raises(ValueError, match=r"motion_compensation=true\) is not possible: .*a 4/2/1 px roll of each conv layer's state"):
+    with pytest.raises(ValueError, match=r"motion_compensation=true\) is not possible: .*the input's, conv1's and conv2's delta references rolled by 4, 2 and 1 px"):
         export_netx(ArmNet("sigma_delta", dense_activation="relu", motion_compensation=True), tmp_path / "x.h5")
     assert not (tmp_path / "x.h5").exists()
 
@@ -410,8 +410,9 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     selected weights play N greedy grid episodes in PyTorch, state carried and reset after max_len
     frames (the paper's variable mode) or only at each episode's start (the robot mode, README's
     check of ``robot_netx_l1_v64``), and the simulator, fed the same frames and reset at the same
-    frames, takes PyTorch's action on >= 85% of the steps (measured: 95%; all of them with the
-    earlier full-range file, which Lava could not run). About 10 s each."""
+    frames, takes PyTorch's action on >= 85% of the steps (measured: 100% of 297 and 290 steps in
+    the two modes at 90e890b, 95% before; all of them with the earlier full-range file, which Lava
+    could not run). About 10 s each."""
     import json
 
     from armnet_rl.training import run
@@ -431,7 +432,7 @@ def test_export_cli_checks_the_file_on_episodes_of_the_trained_policy(tmp_path, 
     rep = json.loads((tmp_path / "netx_check.json").read_text())
     assert rep["file"] == str(tmp_path / "armnet_netx.h5") and (tmp_path / "armnet_netx.h5").is_file()
     assert rep["episodes"] == 40 and rep["steps"] >= rep["episodes"] and rep["max_len"] == (5 if seq == "variable" else None)
-    # QAT trains on a finer grid than the Lava-runnable file holds (measured: 95% of the steps).
+    # QAT trains on a finer grid than the Lava-runnable file holds (the floor below the measured 95-100%).
     assert 0 <= rep["agreement"] <= 1 and rep["agreement"] >= 0.85
     assert 0 <= rep["median_abs_q_diff"] <= rep["max_abs_q_diff"] and rep["max_abs_q"] > 0
     # In the model's Q units, the file's scale undone (a scale left in is 256 times off); the

@@ -72,7 +72,8 @@ def _check_netx(net: ArmNet) -> None:
     if net.motion_compensation:
         raise ConfigError("netx export of a motion-compensated ArmNet (model.motion_compensation=true) is not possible: "
                          "netx's neurons cannot shift their delta references and sums by the camera's move; the chip "
-                         "would need a per-move state shift (a 4/2/1 px roll of each conv layer's state) before each frame")
+                         "would need a per-move state shift before each frame: the input's, conv1's and conv2's delta references "
+                         "rolled by 4, 2 and 1 px, and the sums they feed")
     if net.local_norm_px is not None:
         raise ConfigError(f"netx export of an ArmNet with local contrast normalisation (model.local_norm_px="
                           f"{net.local_norm_px}) is not possible: netx's input layer takes the camera's grey levels, "

@@ -775,7 +775,16 @@ def _ranges(names: list[str]) -> str:
 
 def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     """Grid centred against synops per decision (first frames included), one point per run, with
-    the ANN's MACs and a tenth of them as lines: the accuracy-cost curve."""
+    the ANN's MACs and a tenth of them as lines: the accuracy-cost curve. None (and no file)
+    without a sigma-delta run."""
+    fig = _pareto(stats)
+    if fig is None:
+        return None
+    save_figure(fig, path, dpi=100)
+    return path
+
+
+def _pareto(stats: list[dict]) -> Figure | None:
     rows = [(s["row"], [r for r in s["results"] if r.get("model") == "sigma_delta"]) for s in stats]
     rows = [(row, runs) for row, runs in rows if runs]
     if not rows:
@@ -796,8 +805,7 @@ def pareto_figure(stats: list[dict], path: Path) -> Path | None:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    save_figure(fig, path, dpi=100)
-    return path
+    return fig
 
 
 def layers_table(stats: list[dict]) -> str:
