@@ -60,7 +60,7 @@ def test_runner_trains_missing_rows_and_tables_their_results(tmp_path, photo, mo
 
 @pytest.mark.parametrize("argv, message", [
     (["paper", "only=nope", "dry_run=true"], "unknown row 'nope' of suite 'paper'"),
-    (["papers"], "the suite is 'papers': expected one of nstep, panels, paper, sparsity, stop first"),
+    (["papers"], "the suite is 'papers': expected one of general, nstep, panels, paper, sparsity, stop first"),
     ([], "the suite is missing"),
     (["paper", "--jobs", "2"], "argument '--jobs' is not valid: expected key=value"),
     (["paper", "seeds=0,x"], "seeds='0,x' is not valid: expected comma-separated integers"),

@@ -69,6 +69,7 @@ _STORED_MC = ("seq.learner=stored", "model.motion_compensation=true")
 _L1 = ("loss.synops_weight=0.25", "model.learnable_threshold=true")
 _STOP = ("env.stop_action=true", "buffer.alpha=0.6", "train.frames=80000")
 _HELD_OUT = ("env.scene.px_per_cm=20", "eval.panels=[plain-8:11,hard-8:11]")
+_GENERAL = ("env.detour_cost=1.0", "train.frames=120000")
 
 
 def _decoys_band(n: int, style: str = "decoys", first: int = 0) -> tuple[str, ...]:
@@ -472,6 +473,27 @@ SUITES: dict[str, list[Row]] = {
             "far, fine action set, fixed, sigma-delta, 3-step, stop action, prioritized replay, 80k frames, "
             "half the starts within 3 cm, detour cost 1",
             overrides=("loss.n_steps=3",) + _STOP + ("env.near_starts=0.5", "env.near_start_cm=3.0", "env.detour_cost=1.0")),
+    ],
+    # Issue #13: one recipe for every row of the paper suite, in the paper's game (no stop, the
+    # same success radius and moves): the detour cost, which ranked the shortest paths' tied moves
+    # on the far view, the views and the photo, and 120k frames for every row, the views' budget
+    # that left no view below 99.9%. Nothing per row: the same two overrides on each experiment.
+    "general": [
+        Row(f"{name}_general", experiment, f"{label}, ANN, the paper's game, detour cost 1, 120k frames", SEEDS,
+            overrides=("model=ann",) + _GENERAL)
+        for name, experiment, label in (
+            ("far", "paper_far_ann", "far 40 cm"),
+            ("close", "paper_close_ann", "close 20 cm"),
+            ("varying", "varying", "views 20-40 cm drawn per episode"),
+            ("fine", "fine_far", "far 40 cm, fine action set (4 cm and 1 cm moves)"),
+            ("photo", "photo_far", "photo scene (grace_hopper.jpg), far"),
+        )
+    ] + [
+        # The fine set is the one row whose targets the paper's one-step DQN never reached at 40k
+        # (78.9 +- 19.4% over three seeds); 3-step returns did (99.81%): the recipe with them too.
+        Row("fine_general_n3", "fine_far",
+            "far 40 cm, fine action set (4 cm and 1 cm moves), ANN, the paper's game, detour cost 1, 120k frames, 3-step",
+            SEEDS, overrides=("model=ann",) + _GENERAL + ("loss.n_steps=3",)),
     ],
 }
 
