@@ -479,8 +479,9 @@ SUITES: dict[str, list[Row]] = {
     # on the far view, the views and the photo, and 120k frames for every row, the views' budget
     # that left no view below 99.9%. Nothing per row: the same two overrides on each experiment.
     "general": [
-        Row(f"{name}_general", experiment, f"{label}, ANN, the paper's game, detour cost 1, 120k frames", SEEDS,
-            overrides=("model=ann",) + _GENERAL)
+        Row(f"{name}_general{suffix}", experiment, f"{label}, {kind}, the paper's game, detour cost 1, 120k frames",
+            SEEDS, overrides=model + _GENERAL)
+        for suffix, kind, model in (("", "ANN", ("model=ann",)), ("_sd", "sigma-delta", ("model=sigma_delta",)))
         for name, experiment, label in (
             ("far", "paper_far_ann", "far 40 cm"),
             ("close", "paper_close_ann", "close 20 cm"),
