@@ -478,6 +478,8 @@ SUITES: dict[str, list[Row]] = {
     # same success radius and moves): the detour cost, which ranked the shortest paths' tied moves
     # on the far view, the views and the photo, and 120k frames for every row, the views' budget
     # that left no view below 99.9%. Nothing per row: the same two overrides on each experiment.
+    # The sigma-delta rows take the same experiments with model=sigma_delta (paper_far_ann with it
+    # is paper_far, as paper_close_ann is paper_close).
     "general": [
         Row(f"{name}_general{suffix}", experiment, f"{label}, {kind}, the paper's game, detour cost 1, 120k frames",
             SEEDS, overrides=model + _GENERAL)
